@@ -1,0 +1,94 @@
+"""The ``mapcheck`` command line: a thin click layer over the library.
+
+``main(argv)`` is testable in-process. A MapcheckError becomes one line on stderr,
+``mapcheck: error: <what>, <where>, <what to do>``, with exit code 2 (bad input) or 1 (failed run);
+``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+import click
+
+from mapcheck import __version__
+from mapcheck.config import Config
+from mapcheck.errors import MapcheckError
+
+# Command modules under mapcheck.commands, each exposing COMMANDS (list of click commands).
+_COMMAND_MODULES: tuple[str, ...] = (
+)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="mapcheck")
+@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool) -> None:
+    """Validate HD-map stop lines against drive logs and report what changed."""
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+@cli.group("config")
+def config_group() -> None:
+    """Show the configuration."""
+
+
+@config_group.command("show")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), help="A TOML file to overlay.")
+def config_show(config_path: str | None) -> None:
+    """Print the effective configuration as TOML (defaults, overlaid with --config)."""
+    click.echo(Config.load(config_path).to_toml(), nl=False)
+
+
+def _register() -> None:
+    for name in _COMMAND_MODULES:
+        module = importlib.import_module(name)
+        for command in module.COMMANDS:
+            cli.add_command(command)
+
+
+_register()
+
+
+def _debug_requested(args: Sequence[str]) -> bool:
+    return "--debug" in args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (also when click would call sys.exit)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = _debug_requested(args)
+    try:
+        cli.main(args=args, prog_name="mapcheck", standalone_mode=False)
+    except MapcheckError as exc:
+        if debug:
+            raise
+        click.echo(f"mapcheck: error: {exc.message}", err=True)
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("mapcheck: error: aborted", err=True)
+        return 1
+    except click.ClickException as exc:
+        if debug:
+            raise
+        click.echo(f"mapcheck: error: {exc.format_message()}", err=True)
+        return 2
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except OSError as exc:
+        if debug:
+            raise
+        click.echo(f"mapcheck: error: {exc.strerror or exc}, {exc.filename or ''}, check the path".rstrip(", "), err=True)
+        return 1
+    except KeyboardInterrupt:
+        click.echo("mapcheck: error: interrupted; nothing half-written was left behind", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
