@@ -18,8 +18,7 @@ from mapcheck.config import Config
 from mapcheck.errors import MapcheckError
 
 # Command modules under mapcheck.commands, each exposing COMMANDS (list of click commands).
-_COMMAND_MODULES: tuple[str, ...] = (
-)
+_COMMAND_MODULES: tuple[str, ...] = ("mapcheck.commands.map_cmd",)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -82,7 +81,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         if debug:
             raise
-        click.echo(f"mapcheck: error: {exc.strerror or exc}, {exc.filename or ''}, check the path".rstrip(", "), err=True)
+        click.echo(
+            f"mapcheck: error: {exc.strerror or exc}, {exc.filename or ''}, check the path".rstrip(", "), err=True
+        )
         return 1
     except KeyboardInterrupt:
         click.echo("mapcheck: error: interrupted; nothing half-written was left behind", err=True)

@@ -85,12 +85,8 @@ class MapFrame:
     def mgrs(cls, code: str) -> MapFrame:
         """Autoware's MGRS frame: UTM coordinates relative to the 100 km square's south-west corner."""
         zone, north, e0, n0 = mgrs_square_origin(code)
-        crs = (
-            f"+proj=utm +zone={zone} {'' if north else '+south '}+ellps=WGS84 +units=m "
-            f"+no_defs +type=crs"
-        )
-        # Shift the false origin so map x, y = UTM easting/northing minus the square's corner.
-        crs = crs.replace("+units=m", f"+x_0={-e0:.3f} +y_0={-(n0 if north else n0 - 10_000_000.0):.3f} +units=m")
+        # UTM as tmerc with the false origin shifted so map x, y = easting/northing minus the square's corner.
+        crs = _utm_shifted(zone, north, e0, n0)
         frame = cls(crs=crs, kind="mgrs", mgrs_code=code.strip().upper())
         lon, lat = frame.to_wgs84(np.array([[50_000.0, 50_000.0]]))[0]
         return cls(crs=crs, origin_lat=float(lat), origin_lon=float(lon), kind="mgrs", mgrs_code=frame.mgrs_code)
@@ -317,3 +313,36 @@ class SE3:
         q = q / np.linalg.norm(q)
         trans = self.translation + t * (other.translation - self.translation)
         return SE3(quat_to_matrix(*(float(v) for v in q)), trans)
+
+
+def mgrs_square_of(lat_deg: float, lon_deg: float) -> str:
+    """The MGRS 100 km grid square (e.g. '54SVE') that contains a WGS84 point (standard UTM zones)."""
+    if not -80.0 <= lat_deg < 84.0:
+        raise GeoError(f"latitude {lat_deg} is outside the MGRS/UTM range")
+    zone = int((lon_deg + 180.0) // 6.0) % 60 + 1
+    band = _MGRS_BANDS[min(int((lat_deg + 80.0) // 8.0), len(_MGRS_BANDS) - 1)]
+    north = lat_deg >= 0
+    utm = pyproj.Transformer.from_crs("EPSG:4326", _utm_crs(zone, north), always_xy=True)
+    e, n = utm.transform(lon_deg, lat_deg)
+    col = _MGRS_LETTERS[8 * ((zone - 1) % 3) + int(e // 100_000) - 1]
+    row = _MGRS_ROW_LETTERS[(int(n // 100_000) + (5 if zone % 2 == 0 else 0)) % 20]
+    return f"{zone:02d}{band}{col}{row}"
+
+
+def utm_offset_frame(lat_deg: float, lon_deg: float) -> MapFrame:
+    """Autoware's LocalCartesianUTM: UTM coordinates minus those of the origin."""
+    zone = int((lon_deg + 180.0) // 6.0) % 60 + 1
+    north = lat_deg >= 0
+    e, n = pyproj.Transformer.from_crs("EPSG:4326", _utm_crs(zone, north), always_xy=True).transform(lon_deg, lat_deg)
+    return MapFrame(crs=_utm_shifted(zone, north, e, n), origin_lat=lat_deg, origin_lon=lon_deg, kind="utm_offset")
+
+
+def _utm_shifted(zone: int, north: bool, easting0_m: float, northing0_m: float) -> str:
+    """UTM zone as a tmerc PROJ string whose (0, 0) is at UTM (easting0, northing0)."""
+    lon0 = -183.0 + 6.0 * zone
+    x0 = 500_000.0 - easting0_m
+    y0 = (0.0 if north else 10_000_000.0) - northing0_m
+    return (
+        f"+proj=tmerc +lat_0=0 +lon_0={lon0:.1f} +k=0.9996 +x_0={x0:.4f} +y_0={y0:.4f} "
+        "+ellps=WGS84 +towgs84=0,0,0 +units=m +no_defs +type=crs"
+    )

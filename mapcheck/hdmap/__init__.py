@@ -1,0 +1,72 @@
+"""HD maps: Lanelet2 OSM and GeoJSON readers, the stop-line model, intersections."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mapcheck.config import Config
+from mapcheck.errors import InputNotFoundError, MapError
+from mapcheck.hdmap.geojson import load_geojson, stop_lines_feature_collection, write_geojson
+from mapcheck.hdmap.lanelet2 import load_lanelet2
+from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Intersection, Lanelet, MapProblem, StopLine
+
+__all__ = [
+    "HDMap",
+    "ImplicitStopLine",
+    "Intersection",
+    "Lanelet",
+    "MapProblem",
+    "StopLine",
+    "load_map",
+    "stop_lines_feature_collection",
+    "write_geojson",
+]
+
+
+def _sniff(path: Path) -> str:
+    with path.open("rb") as fh:
+        head = fh.read(512).lstrip()
+    if head.startswith(b"{"):
+        return "geojson"
+    if head.startswith(b"<"):
+        return "osm"
+    return "unknown"
+
+
+def load_map(
+    path: str | Path,
+    config: Config | None = None,
+    *,
+    origin: str | None = None,
+    local_crs: str | None = None,
+    tolerant: bool | None = None,
+) -> HDMap:
+    """Load a Lanelet2 OSM or GeoJSON map into its map frame.
+
+    Strict (default): any error-severity problem raises MapError naming the first one and the count.
+    Tolerant: what is valid loads and the problems are on ``HDMap.problems``.
+    """
+    cfg = config or Config.default()
+    p = Path(path)
+    if not p.exists():
+        raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
+    if p.is_dir():
+        raise MapError(f"map path is a folder: {p}", hint="pass the .osm or .geojson file")
+    org = cfg.get("map", "origin") if origin is None else origin
+    crs = (cfg.get("map", "local_crs") or None) if local_crs is None else local_crs
+    tol = bool(cfg.get("map", "tolerant")) if tolerant is None else tolerant
+    kind = _sniff(p)
+    if kind == "geojson" or (kind == "unknown" and p.suffix.lower() in (".geojson", ".json")):
+        hdmap = load_geojson(p, org)
+    elif kind == "osm":
+        hdmap = load_lanelet2(p, org, crs, bool(cfg.get("map", "implicit_from_lanelet_end")))
+    else:
+        raise MapError("not a map: neither OSM XML nor GeoJSON", where=str(p), hint="pass a Lanelet2 .osm or .geojson")
+    errors = [pr for pr in hdmap.problems if pr.severity == "error"]
+    if errors and not tol:
+        raise MapError(
+            f"{len(errors)} problem(s) in the map; first: {errors[0]}",
+            where=str(p),
+            hint="fix the map, or pass --tolerant to load what is valid and list the problems",
+        )
+    return hdmap

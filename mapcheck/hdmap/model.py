@@ -129,11 +129,11 @@ class RegulatoryElement:
     id: int
     subtype: str
     tags: dict[str, str]
-    members: tuple[tuple[str, str, int], ...]  # (role, type: node|way|relation, ref)
+    members: tuple[tuple[str, str, int], ...]  # (type: node|way|relation, role, ref)
 
     def refs(self, role: str, kind: str = "way") -> tuple[int, ...]:
         """Member ids with a role."""
-        return tuple(ref for r, t, ref in self.members if r == role and t == kind)
+        return tuple(ref for t, r, ref in self.members if r == role and t == kind)
 
 
 @dataclass(frozen=True)
@@ -174,6 +174,7 @@ class HDMap:
     implicit_stop_lines: tuple[ImplicitStopLine, ...] = ()
     problems: tuple[MapProblem, ...] = ()
     format: str = "lanelet2"
+    frame_rule: str = ""
     extra_ways: dict[int, tuple[dict[str, str], FloatArray]] = field(default_factory=dict, repr=False)
 
     @property

@@ -1,0 +1,184 @@
+"""Choosing the map frame of a Lanelet2 map and computing node coordinates in it.
+
+Rule, first match wins (documented in docs/formats.md):
+1. ``--origin LAT,LON`` / config ``map.origin``: transverse Mercator at that origin, from lat/lon.
+2. ``map_projector_info.yaml`` beside the map (Autoware): MGRS, TransverseMercator, LocalCartesianUTM or Local.
+3. Nodes carry ``local_x``/``local_y`` and a valid ``mgrs_code`` (or lat/lon that fix the MGRS square): the
+   Autoware MGRS frame, with local coordinates used as they are and checked against lat/lon (0.05 m).
+4. Nodes carry lat/lon: transverse Mercator at the centre of their lat/lon bounding box, rounded to 1e-3 deg.
+5. Nodes carry only local coordinates: a local frame, georeferenced only with ``--local-crs``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
+
+from mapcheck.errors import GeoError, MapError
+from mapcheck.geo import MapFrame, mgrs_square_of, utm_offset_frame
+from mapcheck.hdmap.model import MapProblem
+from mapcheck.hdmap.osm import OsmData
+
+PROJECTOR_FILE = "map_projector_info.yaml"
+LOCAL_AGREEMENT_M = 0.05
+
+
+def parse_origin(text: str) -> tuple[float, float]:
+    """'LAT,LON' -> (lat, lon) in degrees."""
+    try:
+        lat_s, lon_s = text.split(",")
+        lat, lon = float(lat_s), float(lon_s)
+    except ValueError as exc:
+        raise GeoError(f"invalid origin {text!r}", hint="use --origin LAT,LON, e.g. 49.0,8.4") from exc
+    if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 85 and abs(lon) <= 180):
+        raise GeoError(f"origin {text!r} is out of range", hint="use --origin LAT,LON in degrees")
+    return lat, lon
+
+
+def read_projector_info(map_path: Path) -> dict[str, Any] | None:
+    """The Autoware projector file beside the map, or None."""
+    p = map_path.parent / PROJECTOR_FILE
+    if not p.is_file():
+        return None
+    try:
+        data = YAML(typ="safe", pure=True).load(p.read_text(encoding="utf-8"))
+    except (YAMLError, UnicodeDecodeError) as exc:
+        raise MapError(f"unreadable projector file ({exc})", where=str(p), hint="fix or remove it") from exc
+    if not isinstance(data, dict) or "projector_type" not in data:
+        raise MapError("projector file lacks projector_type", where=str(p), hint="fix or remove it")
+    return data
+
+
+def _float(s: str | None) -> float | None:
+    if s is None or s.strip() == "":
+        return None
+    try:
+        v = float(s)
+    except ValueError:
+        return None
+    return v
+
+
+def _frame_from_projector(info: dict[str, Any], where: str, local_crs: str | None) -> tuple[MapFrame, bool]:
+    kind = str(info.get("projector_type"))
+    origin = info.get("map_origin") or {}
+    if kind == "MGRS":
+        grid = info.get("mgrs_grid")
+        if not grid:
+            raise MapError("MGRS projector file lacks mgrs_grid", where=where)
+        return MapFrame.mgrs(str(grid)[:5]), True
+    if kind in ("TransverseMercator", "LocalCartesianUTM", "LocalCartesian"):
+        try:
+            lat, lon = float(origin["latitude"]), float(origin["longitude"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MapError(f"{kind} projector file lacks map_origin latitude/longitude", where=where) from exc
+        if kind == "LocalCartesianUTM":
+            return utm_offset_frame(lat, lon), False
+        return MapFrame.transverse_mercator(lat, lon), False
+    if kind == "Local":
+        return MapFrame.local(local_crs), True
+    raise MapError(f"unknown projector_type {kind!r}", where=where, hint="use MGRS, TransverseMercator, Local")
+
+
+def choose_frame(
+    osm: OsmData, map_path: Path, origin: str = "", local_crs: str | None = None
+) -> tuple[MapFrame, bool, str]:
+    """The map frame, whether node local_x/local_y are used as map coordinates, and the rule that decided."""
+    has_latlon = [n for n in osm.nodes.values() if _float(n.lat) is not None and _float(n.lon) is not None]
+    has_local = [n for n in osm.nodes.values() if "local_x" in n.tags and "local_y" in n.tags]
+    if origin:
+        lat, lon = parse_origin(origin)
+        if not has_latlon and has_local:
+            raise GeoError(
+                "--origin was given but the map has no lat/lon, only local coordinates",
+                where=str(map_path),
+                hint="drop --origin and pass --local-crs to georeference the local frame",
+            )
+        return MapFrame.transverse_mercator(lat, lon), False, "origin"
+    info = read_projector_info(map_path)
+    if info is not None:
+        frame, use_local = _frame_from_projector(info, str(map_path.parent / PROJECTOR_FILE), local_crs)
+        return frame, use_local and bool(has_local), "projector_file"
+    if has_local:
+        codes = {n.tags.get("mgrs_code", "")[:5].upper() for n in has_local if n.tags.get("mgrs_code")}
+        square = None
+        if len(codes) == 1:
+            code = next(iter(codes))
+            try:
+                MapFrame.mgrs(code)
+                square = code
+            except GeoError:
+                square = None
+        if square is None and has_latlon:
+            n0 = has_latlon[0]
+            square = mgrs_square_of(float(n0.lat), float(n0.lon))
+        if square is not None and has_latlon:
+            return MapFrame.mgrs(square), True, "mgrs_local"
+        if not has_latlon:
+            return MapFrame.local(local_crs), True, "local_only"
+    if has_latlon:
+        lats = np.array([float(n.lat) for n in has_latlon])
+        lons = np.array([float(n.lon) for n in has_latlon])
+        lat0 = round(0.5 * (lats.min() + lats.max()), 3)
+        lon0 = round(0.5 * (lons.min() + lons.max()), 3)
+        return MapFrame.transverse_mercator(lat0, lon0), False, "bbox_centre"
+    return MapFrame.local(local_crs), False, "empty"
+
+
+def node_coordinates(
+    osm: OsmData, frame: MapFrame, use_local: bool, problems: list[MapProblem]
+) -> dict[int, tuple[float, float, float]]:
+    """Map-frame (x, y, z) of every node whose coordinates are valid; bad nodes become problems."""
+    ids = list(osm.nodes)
+    n = len(ids)
+    lat = np.full(n, np.nan)
+    lon = np.full(n, np.nan)
+    lx = np.full(n, np.nan)
+    ly = np.full(n, np.nan)
+    ele = np.zeros(n)
+    for i, nid in enumerate(ids):
+        node = osm.nodes[nid]
+        a, b = _float(node.lat), _float(node.lon)
+        if a is not None and b is not None:
+            lat[i], lon[i] = a, b
+        x, y = _float(node.tags.get("local_x")), _float(node.tags.get("local_y"))
+        if x is not None and y is not None:
+            lx[i], ly[i] = x, y
+        z = _float(node.tags.get("ele"))
+        if z is not None and math.isfinite(z):
+            ele[i] = z
+    ll_ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
+    loc_ok = np.isfinite(lx) & np.isfinite(ly)
+    xy = np.full((n, 2), np.nan)
+    if frame.georeferenced and ll_ok.any():
+        xy[ll_ok] = frame.from_wgs84(np.column_stack([lon[ll_ok], lat[ll_ok]]))
+    if use_local:
+        both = loc_ok & ll_ok & np.isfinite(xy[:, 0])
+        if both.any():
+            err = np.hypot(xy[both, 0] - lx[both], xy[both, 1] - ly[both])
+            bad = np.flatnonzero(both)[err > LOCAL_AGREEMENT_M]
+            for i in bad[:20]:
+                problems.append(
+                    MapProblem(
+                        "node.local_latlon_mismatch",
+                        "warning",
+                        "node",
+                        ids[i],
+                        f"local_x/local_y and lat/lon disagree by {float(np.hypot(*(xy[i] - (lx[i], ly[i])))):.3f} m",
+                    )
+                )
+        xy[loc_ok] = np.column_stack([lx[loc_ok], ly[loc_ok]])
+    out: dict[int, tuple[float, float, float]] = {}
+    for i, nid in enumerate(ids):
+        if np.isfinite(xy[i]).all():
+            out[nid] = (float(xy[i, 0]), float(xy[i, 1]), float(ele[i]))
+        else:
+            problems.append(
+                MapProblem("node.invalid_coordinates", "error", "node", nid, "node has no valid lat/lon or local_x/y")
+            )
+    return out

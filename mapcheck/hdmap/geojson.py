@@ -1,0 +1,132 @@
+"""GeoJSON maps: a FeatureCollection of LineStrings (WGS84, RFC 7946) with an ``id`` property per stop line."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapcheck.errors import GeoError, InputNotFoundError, MapError
+from mapcheck.geo import MapFrame
+from mapcheck.hdmap.frames import parse_origin
+from mapcheck.hdmap.intersections import group_intersections
+from mapcheck.hdmap.model import HDMap, MapProblem, StopLine
+from mapcheck.io import write_text_atomic
+
+
+def _coords(geom: Any, fid: Any) -> list[list[float]]:
+    if not isinstance(geom, dict) or geom.get("type") != "LineString":
+        raise ValueError(f"feature {fid}: geometry must be a LineString")
+    coords = geom.get("coordinates")
+    if not isinstance(coords, list) or len(coords) < 2:
+        raise ValueError(f"feature {fid}: a LineString needs at least two positions")
+    out = []
+    for c in coords:
+        if not isinstance(c, list) or len(c) < 2 or not all(isinstance(v, int | float) for v in c[:2]):
+            raise ValueError(f"feature {fid}: positions must be [lon, lat]")
+        if not all(math.isfinite(float(v)) for v in c[:2]) or abs(c[1]) > 90 or abs(c[0]) > 180:
+            raise ValueError(f"feature {fid}: position {c} is not a valid lon/lat")
+        out.append([float(c[0]), float(c[1])])
+    return out
+
+
+def load_geojson(path: str | Path, origin: str = "") -> HDMap:
+    """Read stop lines from a GeoJSON FeatureCollection; the map frame is a transverse Mercator."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapError(f"not valid JSON ({exc})", where=str(p), hint="pass a GeoJSON FeatureCollection") from exc
+    if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection" or not isinstance(doc.get("features"), list):
+        raise MapError("not a GeoJSON FeatureCollection", where=str(p), hint="pass a FeatureCollection of LineStrings")
+    problems: list[MapProblem] = []
+    raw: list[tuple[int, list[list[float]], dict[str, str]]] = []
+    seen: set[int] = set()
+    for k, feat in enumerate(doc["features"]):
+        props = feat.get("properties") or {} if isinstance(feat, dict) else {}
+        fid = props.get("id", feat.get("id") if isinstance(feat, dict) else None)
+        try:
+            sid = int(str(fid))
+        except (TypeError, ValueError):
+            problems.append(MapProblem("feature.invalid_id", "error", "feature", k, f"feature {k} has no integer id"))
+            continue
+        if sid in seen:
+            problems.append(MapProblem("feature.duplicate_id", "error", "feature", sid, "duplicate stop line id"))
+            continue
+        try:
+            coords = _coords(feat.get("geometry"), sid)
+        except ValueError as exc:
+            problems.append(MapProblem("feature.invalid_geometry", "error", "feature", sid, str(exc)))
+            continue
+        seen.add(sid)
+        tags = {str(a): str(b) for a, b in props.items() if a not in ("id",) and not isinstance(b, dict | list)}
+        raw.append((sid, coords, tags))
+    if origin:
+        lat0, lon0 = parse_origin(origin)
+    elif raw:
+        allc = np.array([c for _, cs, _ in raw for c in cs])
+        lon0 = round(0.5 * float(allc[:, 0].min() + allc[:, 0].max()), 3)
+        lat0 = round(0.5 * float(allc[:, 1].min() + allc[:, 1].max()), 3)
+    else:
+        lat0, lon0 = 0.0, 0.0
+    frame = MapFrame.transverse_mercator(lat0, lon0)
+    stop_lines: dict[int, StopLine] = {}
+    for sid, coords, tags in raw:
+        xy = frame.from_wgs84(np.array(coords))
+        if float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) < 0.05:
+            problems.append(MapProblem("stop_line.zero_length", "error", "feature", sid, "stop line has no length"))
+            continue
+        stop_lines[sid] = StopLine(sid, xy, tags)
+    intersections, stop_lines = group_intersections(stop_lines, {})
+    return HDMap(
+        str(p),
+        frame,
+        stop_lines,
+        {},
+        {},
+        intersections,
+        (),
+        tuple(problems),
+        "geojson",
+        "origin" if origin else "bbox_centre",
+    )
+
+
+def stop_lines_feature_collection(hdmap: HDMap) -> dict[str, Any]:
+    """The map's stop lines as an RFC 7946 FeatureCollection in WGS84."""
+    feats = []
+    for sl in hdmap.stop_line_list():
+        lonlat = hdmap.frame.to_wgs84(sl.xy_m)
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "LineString", "coordinates": [[round(a, 9), round(b, 9)] for a, b in lonlat]},
+                "properties": {
+                    "id": sl.id,
+                    "intersection_id": sl.intersection_id,
+                    "length_m": round(sl.length_m, 3),
+                    "referenced": sl.referenced,
+                    "regulatory_element_ids": list(sl.regulatory_element_ids),
+                    "lanelet_ids": list(sl.lanelet_ids),
+                    "tags": dict(sorted(sl.tags.items())),
+                },
+            }
+        )
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def write_geojson(hdmap: HDMap, path: str | Path) -> None:
+    """Write the stop lines as GeoJSON (WGS84), atomically."""
+    if not hdmap.frame.georeferenced:
+        raise GeoError(
+            "the map has only local coordinates, so no WGS84 GeoJSON can be written",
+            where=hdmap.source,
+            hint="pass --local-crs CRS (the map frame's PROJ string or EPSG code)",
+        )
+    doc = stop_lines_feature_collection(hdmap)
+    write_text_atomic(path, json.dumps(doc, ensure_ascii=False) + "\n")
