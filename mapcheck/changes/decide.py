@@ -1,0 +1,330 @@
+"""Decisions: confirmed | moved | missing | new | unobserved, each with a confidence.
+
+Per map stop line, each observation in range bin b is a Bernoulli trial: detected "here" (matched within
+``moved_threshold_m`` of the map line) or not. With the model's measured per-bin recall r_b and false rate f_b
+(``DetectionRates``) the log-likelihood ratio of "the paint is here" against "it is not" is
+sum_i [d_i log(r_b/f_b) + (1 - d_i) log((1 - r_b)/(1 - f_b))], and the posterior with an even prior is its
+logistic. The same test on the matches with a consistent offset beyond the threshold gives "moved"; a line
+with a posterior under ``1 - decide_p`` is "missing"; too little evidence either way is "unobserved".
+Unmatched detections are clustered across frames (midpoints within ``cluster_radius_m`` and orientation
+within ``cluster_angle_deg``); a cluster is tested against the frames in which its place was in view and
+becomes "new". A missing map line with a new cluster of the same orientation within ``pair_radius_m`` is one
+"moved" finding, not a missing and a new.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from mapcheck.changes.evidence import Candidate, DetectionRates, EvidenceAccumulator, Observation, signed_angle_deg
+from mapcheck.evaluate import BIN_EDGES_M, bin_index
+from mapcheck.lines import Segment
+from mapcheck.typing import FloatArray
+
+FINDINGS = ("confirmed", "moved", "missing", "new", "unobserved")
+
+
+@dataclass(frozen=True)
+class DecisionParams:
+    """Thresholds of the decision rule (config section [validate])."""
+
+    moved_threshold_m: float = 0.5
+    decide_p: float = 0.95
+    min_observations: int = 3
+    max_offset_spread_m: float = 0.35
+    cluster_radius_m: float = 2.0
+    cluster_angle_deg: float = 12.0
+    pair_radius_m: float = 8.0
+    min_cluster_frames: int = 2
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One finding about a map stop line or a new line; geometries are (K, 2) map-frame polylines."""
+
+    finding: str
+    stop_line_id: int | None
+    intersection_id: str
+    confidence: float
+    observations: int
+    detections: int
+    map_xy_m: FloatArray | None
+    observed_xy_m: FloatArray | None
+    offset_m: float = 0.0
+    offset_xy_m: tuple[float, float] = (0.0, 0.0)
+    angle_deg: float = 0.0
+    logs: tuple[str, ...] = ()
+    first_seen_ns: int | None = None
+    last_seen_ns: int | None = None
+    decisive_frames: tuple[tuple[str, int], ...] = field(default_factory=tuple)
+    note: str = ""
+
+    @property
+    def match_rate(self) -> float:
+        """Detections per observation (0 when never observed)."""
+        return self.detections / self.observations if self.observations else 0.0
+
+
+def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates) -> float:
+    """P(paint present | per-frame detections) with an even prior."""
+    llr = 0.0
+    fr = rates.false_rate
+    for b, d in zip(bins, detected, strict=True):
+        if b < 0:
+            continue
+        r, f = rates.recall[b], fr[b]
+        llr += math.log(r / f) if d else math.log((1.0 - r) / (1.0 - f))
+    llr = max(-50.0, min(50.0, llr))
+    return 1.0 / (1.0 + math.exp(-llr))
+
+
+def _frames(obs: Sequence[Observation]) -> tuple[tuple[str, ...], int | None, int | None]:
+    logs = tuple(sorted({o.log for o in obs}))
+    stamps = [o.stamp_ns for o in obs]
+    return logs, (min(stamps) if stamps else None), (max(stamps) if stamps else None)
+
+
+def _shifted(xy: FloatArray, perp_m: float, angle_deg: float) -> tuple[FloatArray, tuple[float, float]]:
+    """Map line moved by ``perp_m`` along its left normal and rotated by ``angle_deg`` about its midpoint."""
+    d = xy[-1] - xy[0]
+    u = d / max(float(np.hypot(*d)), 1e-9)
+    n = np.array([-u[1], u[0]])
+    mid = 0.5 * (xy[0] + xy[-1])
+    a = math.radians(angle_deg)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    out = (xy - mid) @ rot.T + mid + perp_m * n
+    off = perp_m * n
+    return out, (float(off[0]), float(off[1]))
+
+
+def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
+    sl = acc.hdmap.stop_lines[sid]
+    obs = acc.observations[sid]
+    logs, first, last = _frames(obs)
+    bins = [o.bin for o in obs]
+    here = [o.matched and abs(o.perp_offset_m) <= p.moved_threshold_m for o in obs]
+    away = [o for o in obs if o.matched and abs(o.perp_offset_m) > p.moved_threshold_m]
+    n_det = sum(o.matched for o in obs)
+    base = Finding(
+        "unobserved",
+        sid,
+        sl.intersection_id,
+        0.0,
+        len(obs),
+        n_det,
+        sl.xy_m,
+        None,
+        logs=logs,
+        first_seen_ns=first,
+        last_seen_ns=last,
+    )
+    if len(obs) < p.min_observations:
+        return replace(base, note="too few observations")
+    p_here = posterior(bins, here, rates)
+    if away:
+        perps = np.array([o.perp_offset_m for o in away])
+        med = float(np.median(perps))
+        consistent = [o for o in away if abs(o.perp_offset_m - med) <= p.max_offset_spread_m]
+        spread = float(np.median(np.abs(perps - med)))
+        moved_mask = [o in consistent for o in obs]
+        p_moved = posterior(bins, moved_mask, rates)
+        if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
+            ang = float(np.median([o.angle_deg for o in consistent]))
+            new_xy, off = _shifted(sl.xy_m, float(np.median([o.perp_offset_m for o in consistent])), ang)
+            return replace(
+                base,
+                finding="moved",
+                confidence=p_moved,
+                observed_xy_m=new_xy,
+                offset_m=float(np.hypot(*off)),
+                offset_xy_m=off,
+                angle_deg=ang,
+                decisive_frames=tuple((o.log, o.stamp_ns) for o in consistent[:3]),
+            )
+    if p_here >= p.decide_p:
+        hits = [o for o in obs if o.matched and abs(o.perp_offset_m) <= p.moved_threshold_m]
+        perp = float(np.median([o.perp_offset_m for o in hits])) if hits else 0.0
+        ang = float(np.median([o.angle_deg for o in hits])) if hits else 0.0
+        obs_xy, off = _shifted(sl.xy_m, perp, ang)
+        return replace(
+            base,
+            finding="confirmed",
+            confidence=p_here,
+            observed_xy_m=obs_xy,
+            offset_m=abs(perp),
+            offset_xy_m=off,
+            angle_deg=ang,
+            decisive_frames=tuple((o.log, o.stamp_ns) for o in hits[:1]),
+        )
+    if p_here <= 1.0 - p.decide_p:
+        misses = [o for o in obs if not o.matched]
+        misses.sort(key=lambda o: o.range_m)
+        return replace(
+            base,
+            finding="missing",
+            confidence=1.0 - p_here,
+            decisive_frames=tuple((o.log, o.stamp_ns) for o in misses[:3]),
+        )
+    return replace(base, confidence=max(p_here, 1 - p_here), note="inconclusive")
+
+
+def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:
+    """Greedy, deterministic clustering of candidate segments by midpoint and orientation."""
+    if not cands:
+        return []
+    segs = np.array([c.segment for c in cands])
+    mids = segs.mean(axis=1)
+    ori = np.mod(np.arctan2(segs[:, 1, 1] - segs[:, 0, 1], segs[:, 1, 0] - segs[:, 0, 0]), np.pi)
+    order = np.lexsort((mids[:, 1], mids[:, 0]))
+    label = -np.ones(len(cands), dtype=np.int64)
+    clusters: list[list[int]] = []
+    centers: list[tuple[FloatArray, float]] = []
+    for i in order:
+        best, best_d = -1, math.inf
+        for k, (c, o) in enumerate(centers):
+            d = float(np.hypot(*(mids[i] - c)))
+            da = abs((ori[i] - o + math.pi / 2) % math.pi - math.pi / 2)
+            if d <= p.cluster_radius_m and math.degrees(da) <= p.cluster_angle_deg and d < best_d:
+                best, best_d = k, d
+        if best < 0:
+            clusters.append([int(i)])
+            centers.append((mids[i].copy(), float(ori[i])))
+            label[i] = len(clusters) - 1
+        else:
+            clusters[best].append(int(i))
+            members = clusters[best]
+            centers[best] = (mids[members].mean(axis=0), centers[best][1])
+    return clusters
+
+
+def _cluster_geometry(cands: Sequence[Candidate], members: Sequence[int]) -> FloatArray:
+    """A robust line for a cluster: median midpoint and orientation, median length."""
+    segs = np.array([cands[i].segment for i in members])
+    mids = segs.mean(axis=1)
+    d = segs[:, 1] - segs[:, 0]
+    ori = np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
+    ref = ori[0]
+    ori = ref + (ori - ref + math.pi / 2) % math.pi - math.pi / 2
+    theta = float(np.median(ori))
+    length = float(np.median(np.hypot(d[:, 0], d[:, 1])))
+    c = np.median(mids, axis=0)
+    u = np.array([math.cos(theta), math.sin(theta)])
+    return np.array([c - 0.5 * length * u, c + 0.5 * length * u])
+
+
+def decide(
+    acc: EvidenceAccumulator, rates: DetectionRates | None = None, params: DecisionParams | None = None
+) -> list[Finding]:
+    """All findings: one per map stop line, plus new lines; deterministic order (map lines by id, then new)."""
+    rates = rates or DetectionRates()
+    p = params or DecisionParams()
+    findings = {sid: _line_finding(sid, acc, rates, p) for sid in sorted(acc.observations)}
+    new: list[Finding] = []
+    cands = acc.candidates
+    for members in _cluster(cands, p):
+        frames = {(cands[i].log, cands[i].stamp_ns) for i in members}
+        if len(frames) < p.min_cluster_frames:
+            continue
+        geom = _cluster_geometry(cands, members)
+        seen_bins: list[int] = []
+        seen_det: list[bool] = []
+        for log, stamp, pose in acc.poses:
+            vis, rng = acc.in_view(geom[None], pose)
+            if vis[0]:
+                seen_bins.append(int(bin_index(rng, BIN_EDGES_M)[0]))
+                seen_det.append((log, stamp) in frames)
+        if len(seen_bins) < p.min_observations:
+            continue
+        prob = posterior(seen_bins, seen_det, rates)
+        if prob < p.decide_p:
+            continue
+        stamps = sorted(s for _, s in frames)
+        new.append(
+            Finding(
+                "new",
+                None,
+                "",
+                prob,
+                len(seen_bins),
+                len(frames),
+                None,
+                geom,
+                logs=tuple(sorted({lg for lg, _ in frames})),
+                first_seen_ns=stamps[0],
+                last_seen_ns=stamps[-1],
+                decisive_frames=tuple(sorted(frames))[:3],
+            )
+        )
+    # A missing map line beside a new line of the same orientation is one moved line.
+    for sid, f in list(findings.items()):
+        if f.finding != "missing" or f.map_xy_m is None:
+            continue
+        ref = f.map_xy_m[[0, -1]]
+        mid = ref.mean(axis=0)
+        best, best_d = None, math.inf
+        for nf in new:
+            assert nf.observed_xy_m is not None
+            d = float(np.hypot(*(nf.observed_xy_m.mean(axis=0) - mid)))
+            if (
+                d <= p.pair_radius_m
+                and abs(signed_angle_deg(ref, nf.observed_xy_m)) <= p.cluster_angle_deg
+                and d < best_d
+            ):
+                best, best_d = nf, d
+        if best is None:
+            continue
+        assert best.observed_xy_m is not None
+        u = (ref[1] - ref[0]) / max(float(np.hypot(*(ref[1] - ref[0]))), 1e-9)
+        n = np.array([-u[1], u[0]])
+        perp = float((best.observed_xy_m.mean(axis=0) - mid) @ n)
+        ang = signed_angle_deg(ref, best.observed_xy_m)
+        new_xy, off = _shifted(f.map_xy_m, perp, ang)
+        findings[sid] = Finding(
+            "moved",
+            sid,
+            f.intersection_id,
+            min(f.confidence, best.confidence),
+            f.observations,
+            best.detections,
+            f.map_xy_m,
+            new_xy,
+            float(np.hypot(*off)),
+            off,
+            ang,
+            tuple(sorted(set(f.logs) | set(best.logs))),
+            f.first_seen_ns,
+            f.last_seen_ns,
+            best.decisive_frames,
+            note="paired missing + new",
+        )
+        new.remove(best)
+    # New lines get the intersection of the nearest map stop line.
+    out = list(findings.values())
+    mids = {sid: sl.midpoint_m for sid, sl in acc.hdmap.stop_lines.items()}
+    for k, nf in enumerate(sorted(new, key=_place)):
+        assert nf.observed_xy_m is not None
+        c = nf.observed_xy_m.mean(axis=0)
+        near = min(mids, key=lambda s: float(np.hypot(*(mids[s] - c)))) if mids else None
+        iid = (
+            acc.hdmap.stop_lines[near].intersection_id
+            if near is not None and float(np.hypot(*(mids[near] - c))) < 40.0
+            else f"new-{k + 1}"
+        )
+        out.append(replace(nf, intersection_id=iid))
+    return out
+
+
+def _place(f: Finding) -> tuple[float, float]:
+    xy = f.observed_xy_m if f.observed_xy_m is not None else f.map_xy_m
+    assert xy is not None
+    c = xy.mean(axis=0)
+    return (round(float(c[0]), 3), round(float(c[1]), 3))
+
+
+def to_segment(xy: FloatArray) -> Segment:
+    """The chord of a finding's polyline as a map-frame Segment."""
+    return Segment.from_polyline(xy, frame="map")

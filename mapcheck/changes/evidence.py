@@ -1,0 +1,184 @@
+"""Evidence accumulation: each frame's detections (map frame) against the map's stop lines.
+
+Per frame, every map stop line inside the reliable field of view (all of it inside the grid and its closest
+point within ``max_range_m`` of the ego) is an *observation* in its range bin. Detections are associated to
+the observed lines with Algorithm 1 (``mapcheck.associate``) with a search margin wide enough to catch moved
+lines; a match records the signed perpendicular and along-line offsets and the signed angle. Detections
+left unmatched are kept as candidates for new lines. Memory grows with observations, not with log length
+of sweeps: one record per inference frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mapcheck.associate import associate
+from mapcheck.evaluate import BIN_EDGES_M, bin_index, segment_range_m
+from mapcheck.geo import SE2
+from mapcheck.grid.spec import GridSpec
+from mapcheck.hdmap.model import HDMap
+from mapcheck.lines import Segment, segments_to_array
+from mapcheck.typing import FloatArray
+
+
+@dataclass(frozen=True)
+class DetectionRates:
+    """The model's measured recall and precision per range bin (from ``mapcheck evaluate``).
+
+    The decision model: a present line in bin b is detected in a frame with probability ``recall[b]``; an
+    absent one is "detected" (a false alarm near it) with probability ``false_rate[b]`` =
+    clip((1 - precision[b]) * 0.25, 0.01, 0.5).
+    """
+
+    recall: tuple[float, ...] = (0.8, 0.75, 0.7, 0.6, 0.5)
+    precision: tuple[float, ...] = (0.9, 0.85, 0.8, 0.75, 0.65)
+    source: str = "defaults"
+
+    def __post_init__(self) -> None:
+        if len(self.recall) != len(BIN_EDGES_M) - 1 or len(self.precision) != len(BIN_EDGES_M) - 1:
+            raise ValueError("recall and precision need one value per range bin")
+
+    @property
+    def false_rate(self) -> tuple[float, ...]:
+        """Per-bin probability of a false detection near an absent line."""
+        return tuple(min(0.5, max(0.01, (1.0 - p) * 0.25)) for p in self.precision)
+
+    @classmethod
+    def from_metrics(cls, metrics: dict[str, Any] | None) -> DetectionRates:
+        """From an evaluate JSON (``{"bins": [{"recall":..,"precision":..}, ...]}``); defaults where missing."""
+        if not metrics or "bins" not in metrics:
+            return cls()
+        d = cls()
+        rec, prec = list(d.recall), list(d.precision)
+        for k, b in enumerate(metrics["bins"][: len(rec)]):
+            if b.get("recall") is not None:
+                rec[k] = float(min(0.99, max(0.05, b["recall"])))
+            if b.get("precision") is not None:
+                prec[k] = float(min(0.99, max(0.05, b["precision"])))
+        return cls(tuple(rec), tuple(prec), "checkpoint")
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """One inference frame: the ego pose and the detected segments in the map frame."""
+
+    log: str
+    stamp_ns: int
+    map_T_ego: SE2
+    detections: tuple[Segment, ...]
+
+
+@dataclass
+class Observation:
+    """A map line inside the reliable field of view in one frame, and what was detected on it."""
+
+    log: str
+    stamp_ns: int
+    bin: int
+    range_m: float
+    matched: bool = False
+    perp_offset_m: float = math.nan
+    along_offset_m: float = math.nan
+    angle_deg: float = math.nan  # signed, detection minus map line, in (-90, 90]
+    detection: FloatArray | None = None  # (2, 2) map frame
+
+
+@dataclass
+class Candidate:
+    """An unmatched detection (map frame), kept for new-line clustering."""
+
+    log: str
+    stamp_ns: int
+    segment: FloatArray  # (2, 2)
+    score: float
+
+
+@dataclass
+class EvidenceAccumulator:
+    """Accumulates observations per map stop line and unmatched detections across frames and logs."""
+
+    hdmap: HDMap
+    spec: GridSpec
+    max_range_m: float = 50.0
+    search_margin_m: float = 6.0
+    angle_thresh_deg: float = 15.0
+    observations: dict[int, list[Observation]] = field(default_factory=dict)
+    candidates: list[Candidate] = field(default_factory=list)
+    poses: list[tuple[str, int, SE2]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._ids = sorted(self.hdmap.stop_lines)
+        self._map_segs = np.array(
+            [Segment.from_polyline(self.hdmap.stop_lines[i].xy_m).as_array() for i in self._ids]
+        ).reshape(-1, 2, 2)
+        for i in self._ids:
+            self.observations.setdefault(i, [])
+
+    def in_view(self, segs_map: FloatArray, map_T_ego: SE2) -> tuple[np.ndarray, FloatArray]:
+        """(N,) mask of (N, 2, 2) map-frame segments inside the reliable field of view, and their ranges."""
+        if len(segs_map) == 0:
+            return np.zeros(0, dtype=bool), np.zeros(0)
+        ego = map_T_ego.inverse().apply(segs_map.reshape(-1, 2)).reshape(-1, 2, 2)
+        inside = self.spec.contains(ego.reshape(-1, 2)).reshape(-1, 2).all(axis=1)
+        rng = segment_range_m(ego)
+        return inside & (rng < self.max_range_m), rng
+
+    def add_frame(self, frame: FrameDetections) -> None:
+        """Integrate one frame."""
+        self.poses.append((frame.log, frame.stamp_ns, frame.map_T_ego))
+        visible, rng = self.in_view(self._map_segs, frame.map_T_ego)
+        vis_idx = np.flatnonzero(visible)
+        det = segments_to_array(list(frame.detections))
+        # Detections near a line seen only partly (outside the reliable view) are neither matches nor new.
+        near_any = np.zeros(len(det), dtype=bool)
+        result = associate(
+            self._map_segs[vis_idx],
+            det,
+            angle_thresh_deg=self.angle_thresh_deg,
+            margin_m=1.0,
+            max_dist_m=self.search_margin_m,
+        )
+        matched = result.match_of_gt()
+        bins = bin_index(rng[vis_idx], BIN_EDGES_M)
+        for k, gi in enumerate(vis_idx):
+            sid = self._ids[int(gi)]
+            obs = Observation(frame.log, frame.stamp_ns, int(bins[k]), float(rng[gi]))
+            m = matched.get(k)
+            if m is not None:
+                d = det[m.pred_index]
+                obs.matched = True
+                obs.perp_offset_m = m.perp_offset_m
+                obs.along_offset_m = m.along_offset_m
+                obs.angle_deg = signed_angle_deg(self._map_segs[gi], d)
+                obs.detection = d.copy()
+            self.observations[sid].append(obs)
+        hidden = np.flatnonzero(~visible)
+        if len(hidden) and len(det):
+            partial = associate(
+                self._map_segs[hidden], det, angle_thresh_deg=self.angle_thresh_deg, margin_m=1.0, max_dist_m=1.0
+            )
+            for m in partial.matches:
+                near_any[m.pred_index] = True
+        for j in result.unmatched_pred:
+            if near_any[j]:
+                continue
+            seg = frame.detections[j]
+            self.candidates.append(Candidate(frame.log, frame.stamp_ns, det[j].copy(), float(seg.score)))
+
+    def add_frames(self, frames: Sequence[FrameDetections]) -> None:
+        """Integrate many frames in order."""
+        for f in frames:
+            self.add_frame(f)
+
+
+def signed_angle_deg(ref: FloatArray, seg: FloatArray) -> float:
+    """Signed acute angle (degrees, (-90, 90]) from the (2, 2) ``ref`` line to ``seg``."""
+    a = math.atan2(*(ref[1] - ref[0])[::-1])
+    b = math.atan2(*(seg[1] - seg[0])[::-1])
+    d = (b - a + math.pi / 2) % math.pi - math.pi / 2
+    return math.degrees(d if d != -math.pi / 2 else math.pi / 2)

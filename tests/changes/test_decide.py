@@ -1,0 +1,106 @@
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapcheck.changes import DetectionRates, EvidenceAccumulator, FrameDetections, decide
+from mapcheck.changes.decide import posterior
+from mapcheck.geo import SE2
+from mapcheck.grid.spec import GridSpec
+from mapcheck.hdmap import load_map
+from mapcheck.lines import Segment
+
+from ..hdmap.osm_fixtures import OsmBuilder, crossing
+
+
+def _frames(truth: list[np.ndarray], seed: int, passes: int = 2) -> list[FrameDetections]:
+    """Ego drives east then north through the crossing; detections of truth lines within 45 m, recall 0.8."""
+    rng = np.random.default_rng(seed)
+    spec = GridSpec()
+    out = []
+    for p in range(passes):
+        for heading, start in ((0.0, np.array([-70.0, -1.75])), (math.pi / 2, np.array([1.75, -70.0]))):
+            u = np.array([math.cos(heading), math.sin(heading)])
+            for k in range(25):
+                pos = start + u * (k * 2.5)
+                pose = SE2(float(pos[0]), float(pos[1]), heading)
+                dets = []
+                for t in truth:
+                    ego = pose.inverse().apply(t)
+                    if not spec.contains(ego).all() or np.hypot(*ego.mean(axis=0)) > 45:
+                        continue
+                    if rng.random() > 0.8:
+                        continue
+                    noisy = t + rng.normal(0, 0.05, size=(2, 2))
+                    dets.append(Segment(noisy[0], noisy[1], frame="map", score=0.9))
+                out.append(FrameDetections(f"log{p}", (p * 100 + k) * 10**9 + int(heading * 1000), pose, tuple(dets)))
+    return out
+
+
+@pytest.fixture()
+def scene(tmp_path: Path) -> tuple[object, dict[str, int]]:
+    b = OsmBuilder()
+    ids = crossing(b)
+    return load_map(b.write(tmp_path / "m.osm"), origin="49.0,8.4"), ids
+
+
+def test_confirmed_moved_missing_new(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    lines = {k: hdmap.stop_lines[ids[f"stop{k}"]].xy_m for k in range(4)}  # type: ignore[attr-defined]
+    moved = lines[1] + np.array([0.0, -2.0])  # the approach heading north: 2 m back along its lane
+    new_line = np.array([[-30.0, -3.5], [-30.0, 0.0]])  # paint the map lacks, on the eastbound approach
+    truth = [lines[0], moved, lines[3], new_line]  # lines[2] is gone from the world: missing
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames(_frames(truth, seed=1))
+    by_id = {f.stop_line_id: f for f in decide(acc)}
+    assert by_id[ids["stop0"]].finding == "confirmed"
+    assert by_id[ids["stop3"]].finding == "confirmed"
+    m = by_id[ids["stop1"]]
+    assert m.finding == "moved"
+    assert m.offset_m == pytest.approx(2.0, abs=0.15)
+    assert m.offset_xy_m[1] == pytest.approx(-2.0, abs=0.15)
+    assert m.observed_xy_m is not None and np.abs(m.observed_xy_m - moved).max() < 0.2
+    assert by_id[ids["stop2"]].finding == "missing"
+    assert by_id[ids["far_stop"]].finding == "unobserved"
+    news = [f for f in decide(acc) if f.finding == "new"]
+    assert len(news) == 1
+    assert news[0].observed_xy_m is not None
+    assert np.abs(news[0].observed_xy_m.mean(axis=0) - new_line.mean(axis=0)).max() < 0.3
+    assert news[0].intersection_id == by_id[ids["stop0"]].intersection_id
+
+
+def test_far_moved_line_pairs_missing_and_new(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    line0 = hdmap.stop_lines[ids["stop0"]].xy_m  # type: ignore[attr-defined]
+    moved = line0 + np.array([-7.0, 0.0])  # beyond the 6 m search margin
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames(_frames([moved], seed=2))
+    findings = decide(acc)
+    f0 = next(f for f in findings if f.stop_line_id == ids["stop0"])
+    assert f0.finding == "moved" and f0.offset_m == pytest.approx(7.0, abs=0.3)
+    assert not [f for f in findings if f.finding == "new"]
+
+
+def test_decisions_are_deterministic(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    truth = [hdmap.stop_lines[ids[f"stop{k}"]].xy_m for k in range(4)]  # type: ignore[attr-defined]
+    runs = []
+    for _ in range(2):
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(_frames(truth, seed=3))
+        runs.append([(f.finding, f.stop_line_id, round(f.confidence, 9)) for f in decide(acc)])
+    assert runs[0] == runs[1]
+    assert all(f == "confirmed" for f, sid, _ in runs[0] if sid != ids["far_stop"])
+
+
+def test_posterior_uses_rates() -> None:
+    rates = DetectionRates(recall=(0.9,) * 5, precision=(0.9,) * 5)
+    assert posterior([0] * 5, [True] * 5, rates) > 0.999
+    assert posterior([0] * 5, [False] * 5, rates) < 0.001
+    weak = DetectionRates(recall=(0.3,) * 5, precision=(0.9,) * 5)
+    # a weak detector's misses say less about absence than a strong one's
+    assert posterior([4] * 5, [False] * 5, weak) > posterior([4] * 5, [False] * 5, rates)
+    assert posterior([], [], rates) == 0.5
