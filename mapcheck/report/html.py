@@ -1,0 +1,166 @@
+"""report.html: one self-contained file (inline SVG, CSS, a little JS, PNGs as data URIs) that works offline.
+
+Every value that comes from a map or a log is escaped with ``html.escape``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mapcheck.changes.decide import Finding
+
+COLORS = {"confirmed": "#2e7d32", "moved": "#ef6c00", "missing": "#c62828", "new": "#1565c0", "unobserved": "#9e9e9e"}
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:1.5em;color:#222}
+h1{font-size:1.4em} h2{font-size:1.15em;margin-top:1.6em}
+table{border-collapse:collapse;font-size:.9em} th,td{border:1px solid #ccc;padding:.25em .5em;text-align:left}
+th{background:#f3f3f3;cursor:pointer;user-select:none} th:after{content:" \\2195";color:#999}
+.badge{display:inline-block;padding:0 .45em;border-radius:.3em;color:#fff;font-size:.85em}
+.inter{display:inline-block;vertical-align:top;margin:.5em;border:1px solid #ddd;padding:.4em}
+.snap img{max-width:640px;border:1px solid #ccc}
+.legend span{margin-right:1em}
+"""
+
+_JS = """
+document.querySelectorAll('table.sortable th').forEach(function(th, col){
+  th.addEventListener('click', function(){
+    var table = th.closest('table'), body = table.tBodies[0];
+    var rows = Array.prototype.slice.call(body.rows);
+    var asc = th.getAttribute('data-dir') !== 'asc';
+    rows.sort(function(a, b){
+      var x = a.cells[col].getAttribute('data-v') || a.cells[col].textContent;
+      var y = b.cells[col].getAttribute('data-v') || b.cells[col].textContent;
+      var nx = parseFloat(x), ny = parseFloat(y);
+      var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : x.localeCompare(y);
+      return asc ? c : -c;
+    });
+    rows.forEach(function(r){ body.appendChild(r); });
+    th.setAttribute('data-dir', asc ? 'asc' : 'desc');
+  });
+});
+"""
+
+
+def _e(v: Any) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def _svg(findings: Sequence[Finding], size_px: int = 320) -> str:
+    """A drawing of one intersection in the map frame (north up): map lines dashed, observed lines solid."""
+    polys = [xy for f in findings for xy in (f.map_xy_m, f.observed_xy_m) if xy is not None]
+    if not polys:
+        return ""
+    allp = np.concatenate(polys)
+    lo, hi = allp.min(axis=0) - 5.0, allp.max(axis=0) + 5.0
+    span = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
+    scale = size_px / span
+
+    def pts(xy: np.ndarray) -> str:
+        return " ".join(f"{(x - lo[0]) * scale:.1f},{size_px - (y - lo[1]) * scale:.1f}" for x, y in xy)
+
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{size_px}" height="{size_px}" '
+        f'viewBox="0 0 {size_px} {size_px}" style="background:#fafafa">'
+    ]
+    for f in findings:
+        c = COLORS[f.finding]
+        title = _e(f"{f.finding} {f.stop_line_id if f.stop_line_id is not None else '(new)'}")
+        if f.map_xy_m is not None:
+            dash = ' stroke-dasharray="5,3"' if f.finding in ("moved", "missing") else ""
+            parts.append(
+                f'<polyline points="{pts(f.map_xy_m)}" fill="none" stroke="{c}" stroke-width="3"{dash}>'
+                f"<title>{title} (map)</title></polyline>"
+            )
+        if f.observed_xy_m is not None and f.finding in ("moved", "new"):
+            parts.append(
+                f'<polyline points="{pts(f.observed_xy_m)}" fill="none" stroke="{c}" stroke-width="4">'
+                f"<title>{title} (observed)</title></polyline>"
+            )
+    bar = 10.0 * scale
+    parts.append(
+        f'<line x1="8" y1="{size_px - 8}" x2="{8 + bar:.1f}" y2="{size_px - 8}" stroke="#333" stroke-width="2"/>'
+        f'<text x="8" y="{size_px - 12}" font-size="10">10 m</text></svg>'
+    )
+    return "".join(parts)
+
+
+def render_html(
+    summary: dict[str, Any], findings: Sequence[Finding], snapshots: dict[str, bytes], title: str = "mapcheck report"
+) -> str:
+    """The whole page. ``snapshots`` maps a finding key (``"<stop_line_id>"`` or ``"new-<k>"``) to PNG bytes."""
+    counts = summary["counts"]
+    rows = []
+    for k, f in enumerate(findings):
+        key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
+        rows.append(
+            "<tr>"
+            f'<td><span class="badge" style="background:{COLORS[f.finding]}">{_e(f.finding)}</span></td>'
+            f"<td>{_e(f.stop_line_id if f.stop_line_id is not None else '')}</td>"
+            f"<td>{_e(f.intersection_id)}</td>"
+            f'<td data-v="{f.offset_m:.3f}">{f.offset_m:.2f}</td>'
+            f'<td data-v="{f.angle_deg:.2f}">{f.angle_deg:+.1f}</td>'
+            f"<td>{f.observations}</td><td>{f.detections}</td>"
+            f'<td data-v="{f.confidence:.4f}">{f.confidence:.2f}</td>'
+            f"<td>{_e(', '.join(f.logs))}</td>"
+            f"<td>{'<a href=#snap-' + _e(key) + '>frame</a>' if key in snapshots else ''}</td>"
+            "</tr>"
+        )
+    by_int: dict[str, list[Finding]] = {}
+    for f in findings:
+        by_int.setdefault(f.intersection_id, []).append(f)
+    drawings = []
+    for iid in sorted(by_int):
+        fs = by_int[iid]
+        changed = sum(f.finding in ("moved", "missing", "new") for f in fs)
+        drawings.append(
+            f'<div class="inter" id="int-{_e(iid)}"><b>{_e(iid)}</b> &middot; {len(fs)} lines, {changed} changed'
+            f"<br>{_svg(fs)}</div>"
+        )
+    snaps = []
+    for key in sorted(snapshots):
+        b64 = base64.b64encode(snapshots[key]).decode("ascii")
+        snaps.append(
+            f'<div class="snap" id="snap-{_e(key)}"><h3>{_e(key)}</h3>'
+            f'<img alt="grid and prediction for {_e(key)}" src="data:image/png;base64,{b64}"></div>'
+        )
+    legend = "".join(f'<span><span class="badge" style="background:{c}">{k}</span></span>' for k, c in COLORS.items())
+    inputs = summary.get("inputs", {})
+    logs = inputs.get("logs", [])
+    head = "".join(
+        f"<th>{h}</th>"
+        for h in (
+            "finding",
+            "stop line",
+            "intersection",
+            "offset m",
+            "angle deg",
+            "observations",
+            "detections",
+            "confidence",
+            "logs",
+            "snapshot",
+        )
+    )
+    meta = json.dumps({"counts": counts}, sort_keys=True)
+    return (
+        "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
+        f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>"
+        f"<h1>{_e(title)}</h1>"
+        f"<p>Map: <code>{_e(inputs.get('map', {}).get('path', ''))}</code> &middot; logs: {len(logs)} &middot; "
+        f"model: <code>{_e(summary.get('model', {}).get('name', ''))}</code></p>"
+        f'<p id="counts" data-counts="{_e(meta)}">'
+        + " ".join(f'<span class="badge" style="background:{COLORS[k]}">{_e(k)} {v}</span>' for k, v in counts.items())
+        + "</p>"
+        f'<h2>Findings</h2><table class="sortable" id="findings"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(rows)}</tbody></table>"
+        f'<h2>Intersections</h2><p class="legend">{legend} dashed = map, solid = observed</p>{"".join(drawings)}'
+        f"<h2>Snapshots</h2>{''.join(snaps) or '<p>none</p>'}"
+        f"<script>{_JS}</script></body></html>\n"
+    )

@@ -1,0 +1,52 @@
+"""Write a whole report folder atomically: a failed or interrupted run leaves the previous report intact."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mapcheck.changes.decide import Finding
+from mapcheck.geo import MapFrame
+from mapcheck.io import atomic_dir
+from mapcheck.report.geojson import changes_feature_collection, intersection_feature_collections
+from mapcheck.report.html import render_html
+from mapcheck.report.summary import summary_document
+
+
+@dataclass(frozen=True)
+class ReportInputs:
+    """What the report says about its inputs (paths with hashes), model and config."""
+
+    inputs: dict[str, Any]
+    model: dict[str, Any]
+    config_hash: str
+    stages_s: dict[str, float] | None = None
+    snapshots: dict[str, bytes] = field(default_factory=dict)
+    extra: dict[str, Any] | None = None
+
+
+def _safe_name(iid: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in iid) or "unnamed"
+
+
+def _dump(obj: Any) -> str:
+    return json.dumps(obj, indent=1, sort_keys=False, ensure_ascii=False) + "\n"
+
+
+def write_report(
+    out_dir: str | Path, findings: Sequence[Finding], frame: MapFrame, info: ReportInputs
+) -> dict[str, Any]:
+    """Write summary.json, changes.geojson, intersections/<id>.geojson and report.html into ``out_dir``."""
+    summary = summary_document(findings, info.inputs, info.model, info.config_hash, info.stages_s, info.extra)
+    with atomic_dir(out_dir) as tmp:
+        (tmp / "summary.json").write_text(_dump(summary), encoding="utf-8")
+        (tmp / "changes.geojson").write_text(_dump(changes_feature_collection(findings, frame)), encoding="utf-8")
+        inter = tmp / "intersections"
+        inter.mkdir()
+        for iid, fc in intersection_feature_collections(findings, frame).items():
+            (inter / f"{_safe_name(iid)}.geojson").write_text(_dump(fc), encoding="utf-8")
+        (tmp / "report.html").write_text(render_html(summary, findings, info.snapshots), encoding="utf-8")
+    return summary
