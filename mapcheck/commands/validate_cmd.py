@@ -1,0 +1,109 @@
+"""``mapcheck validate``: the nightly job."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from mapcheck.config import Config
+from mapcheck.errors import RunError
+from mapcheck.pipeline import expand_logs
+
+COUNTED = ("moved", "missing", "new")
+
+
+def findings_table(findings: list, limit: int = 60) -> str:  # type: ignore[type-arg]
+    """A plain-text table of the non-confirmed findings (then a count of confirmed ones)."""
+    rows = [f for f in findings if f.finding != "confirmed"]
+    lines = [
+        f"{'finding':<11} {'stop line':>10} {'intersection':<16} {'offset m':>8} {'angle':>6} "
+        f"{'obs':>4} {'det':>4} {'conf':>5}"
+    ]
+    for f in rows[:limit]:
+        sid = "" if f.stop_line_id is None else str(f.stop_line_id)
+        lines.append(
+            f"{f.finding:<11} {sid:>10} {f.intersection_id:<16} {f.offset_m:>8.2f} {f.angle_deg:>+6.1f} "
+            f"{f.observations:>4} {f.detections:>4} {f.confidence:>5.2f}"
+        )
+    if len(rows) > limit:
+        lines.append(f"... {len(rows) - limit} more in the report")
+    lines.append(f"confirmed: {sum(f.finding == 'confirmed' for f in findings)} stop lines")
+    return "\n".join(lines)
+
+
+def make_progress(quiet: bool):  # type: ignore[no-untyped-def]
+    """A per-log progress callback: a tqdm bar on a terminal, nothing otherwise."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    bars: dict[str, tqdm] = {}  # type: ignore[type-arg]
+
+    def cb(name: str, frac: float) -> None:
+        bar = bars.get(name)
+        if bar is None:
+            bar = bars[name] = tqdm(total=100, desc=name[:30], unit="%", leave=True, file=sys.stderr)
+        bar.n = int(round(frac * 100))
+        bar.refresh()
+        if frac >= 1.0:
+            bar.close()
+
+    return cb
+
+
+@click.command("validate")
+@click.argument("logs", nargs=-1, required=True, metavar="LOG...")
+@click.option("--map", "map_path", required=True, type=click.Path(), help="The HD map to validate (.osm/.geojson).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Report folder (default reports/<UTC date>/).",
+)
+@click.option("--model", "model_path", type=click.Path(), default=None, help="Checkpoint (default: the packaged one).")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None, help="TOML config.")
+@click.option("--workers", type=int, default=1, show_default=True, help="Logs processed in parallel.")
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Per-log result cache (default <out>/../.mapcheck-cache).",
+)
+@click.option("--write-fixed-map", is_flag=True, help="Also write fixed_map.osm with the corrections applied.")
+@click.option("--fail-on-change", is_flag=True, help="Exit 3 when any moved/missing/new line is found.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def validate_cmd(
+    logs: tuple[str, ...],
+    map_path: str,
+    out_dir: str | None,
+    model_path: str | None,
+    config_path: str | None,
+    workers: int,
+    cache_dir: str | None,
+    write_fixed_map: bool,
+    fail_on_change: bool,
+    quiet: bool,
+) -> None:
+    """Validate MAP against drive logs (paths, globs, @list files; a+b joins split files) and write a report."""
+    from mapcheck.validate import default_out_dir, validate
+
+    if workers < 1:
+        raise RunError("--workers must be >= 1", hint="pass --workers 1 or more")
+    cfg = Config.load(config_path)
+    out = Path(out_dir) if out_dir else default_out_dir()
+    res = validate(expand_logs(logs), map_path, out, model_path, cfg, workers, cache_dir, make_progress(quiet))
+    if write_fixed_map:
+        from mapcheck.hdmap.fix import write_fixed_map as wfm
+
+        wfm(map_path, res.findings, out / "fixed_map.osm")
+    click.echo(findings_table(res.findings))
+    click.echo(f"report: {(out / 'report.html').resolve()}")
+    if fail_on_change and any(f.finding in COUNTED for f in res.findings):
+        raise click.exceptions.Exit(3)
+
+
+COMMANDS: list[click.Command] = [validate_cmd]

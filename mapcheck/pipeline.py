@@ -1,0 +1,309 @@
+"""The nightly validate pipeline: per log replay -> fusion -> inference -> segments -> evidence, then decisions.
+
+Per log, results are cached under ``cache_dir/<key>/`` where the key hashes the log files, the map, the
+model and the config: a rerun after a crash, or with more logs, only processes what changed. A cache entry
+holds the frames' detections (map frame), the ego poses and small PNG snapshots of grid and prediction.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from mapcheck.changes import DetectionRates, EvidenceAccumulator, FrameDetections, decide
+from mapcheck.changes.decide import DecisionParams, Finding
+from mapcheck.config import Config
+from mapcheck.errors import InputNotFoundError, LogError
+from mapcheck.geo import SE2
+from mapcheck.grid.fusion import Fuser, GridFrame
+from mapcheck.grid.render import render
+from mapcheck.hdmap import HDMap
+from mapcheck.io import atomic_dir
+from mapcheck.lines import Segment, mask_to_segments
+
+CACHE_VERSION = "1"
+
+
+def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file (or of all files of a folder, in name order)."""
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for p in files:
+        h.update(p.name.encode())
+        with p.open("rb") as fh:
+            while b := fh.read(chunk):
+                h.update(b)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class LogInput:
+    """One log: a file, a rosbag2 folder, or several split files replayed as one."""
+
+    paths: tuple[Path, ...]
+
+    @property
+    def name(self) -> str:
+        """Display name (the first file's name, + count of splits)."""
+        extra = f" (+{len(self.paths) - 1})" if len(self.paths) > 1 else ""
+        return f"{self.paths[0].name}{extra}"
+
+    def sha256(self) -> str:
+        """Hash over all parts."""
+        return hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
+
+
+@dataclass
+class LogResult:
+    """What one log contributed: frames with detections, snapshots, issues and stage timings."""
+
+    log: str
+    sha256: str
+    frames: list[FrameDetections]
+    snapshots: dict[int, bytes] = field(default_factory=dict)
+    issues: list[str] = field(default_factory=list)
+    stages_s: dict[str, float] = field(default_factory=dict)
+    log_duration_s: float = 0.0
+    cached: bool = False
+
+
+def snapshot_png(grid: GridFrame, prob: np.ndarray, detections_ego: Sequence[Segment]) -> bytes:
+    """A small PNG: the channel mosaic, then the prediction with the detected segments."""
+    mosaic = render(grid)
+    h = mosaic.shape[0]
+    p = (np.clip(prob, 0, 1) * 255).astype(np.uint8)
+    pred = cv2.applyColorMap(p, cv2.COLORMAP_MAGMA)
+    for s in detections_ego:
+        rc = grid.spec.ego_to_cell(s.as_array())
+        a, b = (int(round(rc[0, 1])), int(round(rc[0, 0]))), (int(round(rc[1, 1])), int(round(rc[1, 0])))
+        cv2.line(pred, a, b, (80, 255, 80), 1)
+    pred = cv2.resize(pred, (int(pred.shape[1] * h / pred.shape[0]), h), interpolation=cv2.INTER_NEAREST)
+    img = np.concatenate([mosaic if mosaic.ndim == 3 else cv2.cvtColor(mosaic, cv2.COLOR_GRAY2BGR), pred], axis=1)
+    if img.shape[1] > 1600:
+        f = 1600 / img.shape[1]
+        img = cv2.resize(img, (1600, int(img.shape[0] * f)), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise LogError("could not encode a snapshot PNG")
+    return bytes(buf.tobytes())
+
+
+def process_log(
+    log: LogInput,
+    predictor: Any,
+    config: Config,
+    progress: Callable[[float], None] | None = None,
+) -> LogResult:
+    """Replay one log, fuse every sweep, run inference at ``validate.inference_hz`` of log time."""
+    from mapcheck.logs.replay import open_log
+
+    t_all = time.perf_counter()
+    stages = {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0}
+    spec = predictor.spec
+    fuser = Fuser(spec, config)
+    period_ns = int(1e9 / float(config.get("validate", "inference_hz")))
+    threshold = float(config.get("model", "threshold"))
+    merge_d = float(config.get("lines", "merge_dist_m"))
+    merge_a = float(config.get("lines", "merge_angle_deg"))
+    min_len = float(config.get("lines", "min_length_m"))
+    frames: list[FrameDetections] = []
+    snaps: dict[int, bytes] = {}
+    pending: list[GridFrame] = []
+    batch = max(1, int(getattr(predictor, "batch_size", 4)))
+
+    def flush() -> None:
+        if not pending:
+            return
+        t0 = time.perf_counter()
+        probs = predictor.predict(np.stack([g.grid for g in pending]))
+        stages["inference"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for g, prob in zip(pending, probs, strict=True):
+            segs = mask_to_segments(prob, spec, threshold, 3, min_len, merge_d, merge_a)
+            pose = g.map_T_ego.to_se2()
+            dets = tuple(s.transformed(pose, "map") for s in segs)
+            frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets))
+            snaps[g.stamp_ns] = snapshot_png(g, prob, segs)
+        stages["lines"] += time.perf_counter() - t0
+        pending.clear()
+
+    with open_log(list(log.paths), config) as replay:
+        duration = float(replay.duration_s)
+        next_ns: int | None = None
+        start_ns: int | None = None
+        t0 = time.perf_counter()
+        for frame in replay.frames():
+            fuser.update(frame)
+            if start_ns is None:
+                start_ns = frame.stamp_ns
+                next_ns = frame.stamp_ns + period_ns
+            assert next_ns is not None
+            if frame.stamp_ns >= next_ns:
+                next_ns += period_ns * max(1, (frame.stamp_ns - next_ns) // period_ns + 1)
+                pending.append(fuser.snapshot())
+                if progress is not None and duration > 0:
+                    progress(min(1.0, (frame.stamp_ns - start_ns) / 1e9 / duration))
+                if len(pending) >= batch:
+                    stages["replay_fusion"] += time.perf_counter() - t0
+                    flush()
+                    t0 = time.perf_counter()
+        stages["replay_fusion"] += time.perf_counter() - t0
+        flush()
+        issues = [str(i) for i in replay.issues]
+    if start_ns is None:
+        raise LogError("the log has no usable lidar sweeps", where=log.name, hint="check `mapcheck inspect LOG`")
+    stages["total"] = time.perf_counter() - t_all
+    return LogResult(log.name, log.sha256(), frames, snaps, issues, stages, duration)
+
+
+# ---------------------------------------------------------------- cache
+
+
+def cache_key(log_sha: str, map_sha: str, model_sha: str, config_hash: str) -> str:
+    """The cache key of one log's result."""
+    return hashlib.sha256(f"{CACHE_VERSION}|{log_sha}|{map_sha}|{model_sha}|{config_hash}".encode()).hexdigest()[:32]
+
+
+def _seg_json(s: Segment) -> list[float]:
+    return [*s.p_start.tolist(), *s.p_end.tolist(), s.score]
+
+
+def save_cached(cache_dir: Path, key: str, res: LogResult) -> None:
+    """Store a log result atomically."""
+    with atomic_dir(cache_dir / key) as tmp:
+        doc = {
+            "log": res.log,
+            "sha256": res.sha256,
+            "issues": res.issues,
+            "stages_s": res.stages_s,
+            "log_duration_s": res.log_duration_s,
+            "frames": [
+                {
+                    "stamp_ns": f.stamp_ns,
+                    "pose": [f.map_T_ego.x_m, f.map_T_ego.y_m, f.map_T_ego.yaw_rad],
+                    "detections": [_seg_json(s) for s in f.detections],
+                }
+                for f in res.frames
+            ],
+        }
+        (tmp / "result.json").write_text(json.dumps(doc), encoding="utf-8")
+        snap_dir = tmp / "snapshots"
+        snap_dir.mkdir()
+        for stamp, png in res.snapshots.items():
+            (snap_dir / f"{stamp}.png").write_bytes(png)
+
+
+def load_cached(cache_dir: Path, key: str) -> LogResult | None:
+    """A cached result, or None when absent or unreadable."""
+    p = cache_dir / key / "result.json"
+    if not p.is_file():
+        return None
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        frames = [
+            FrameDetections(
+                doc["log"],
+                int(f["stamp_ns"]),
+                SE2(*f["pose"]),
+                tuple(Segment(d[:2], d[2:4], frame="map", score=d[4]) for d in f["detections"]),
+            )
+            for f in doc["frames"]
+        ]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    snaps = {int(q.stem): q.read_bytes() for q in sorted((cache_dir / key / "snapshots").glob("*.png"))}
+    return LogResult(
+        doc["log"],
+        doc["sha256"],
+        frames,
+        snaps,
+        list(doc["issues"]),
+        dict(doc["stages_s"]),
+        float(doc["log_duration_s"]),
+        cached=True,
+    )
+
+
+# ---------------------------------------------------------------- whole run
+
+
+def expand_logs(specs: Sequence[str]) -> list[LogInput]:
+    """Paths, globs, or ``@file`` lists of paths -> logs (a path with ``+`` joins split files into one log)."""
+    out: list[LogInput] = []
+    for spec in specs:
+        if spec.startswith("@"):
+            listing = Path(spec[1:])
+            if not listing.is_file():
+                raise InputNotFoundError(f"log list not found: {listing}", hint="pass @FILE with one log per line")
+            out += expand_logs([ln.strip() for ln in listing.read_text().splitlines() if ln.strip() and ln[0] != "#"])
+            continue
+        parts = spec.split("+")
+        paths: list[Path] = []
+        for part in parts:
+            if any(ch in part for ch in "*?["):
+                matches = (
+                    sorted(Path().glob(part))
+                    if not Path(part).is_absolute()
+                    else sorted(Path(Path(part).anchor).glob(str(Path(part).relative_to(Path(part).anchor))))
+                )
+                if not matches:
+                    raise InputNotFoundError(f"no log matches {part!r}", hint="check the glob")
+                if len(parts) == 1:
+                    out += [LogInput((m,)) for m in matches]
+                    continue
+                paths += matches
+            else:
+                p = Path(part)
+                if not p.exists():
+                    raise InputNotFoundError(f"log not found: {p}", hint="check the LOG path")
+                paths.append(p)
+        if paths:
+            out.append(LogInput(tuple(paths)))
+    seen: set[tuple[Path, ...]] = set()
+    uniq = []
+    for lg in out:
+        if lg.paths not in seen:
+            seen.add(lg.paths)
+            uniq.append(lg)
+    return uniq
+
+
+def decision_params(config: Config) -> DecisionParams:
+    """DecisionParams from the [validate] section."""
+    return DecisionParams(moved_threshold_m=float(config.get("validate", "moved_threshold_m")))
+
+
+def accumulate(hdmap: HDMap, spec: Any, results: Sequence[LogResult], config: Config) -> EvidenceAccumulator:
+    """Evidence over all logs' frames, in log order then time order (deterministic)."""
+    acc = EvidenceAccumulator(
+        hdmap,
+        spec,
+        max_range_m=float(config.get("validate", "max_range_m")),
+        search_margin_m=float(config.get("associate", "search_margin_m")),
+    )
+    for res in sorted(results, key=lambda r: (r.log, r.sha256)):
+        acc.add_frames(res.frames)
+    return acc
+
+
+def run_decisions(
+    hdmap: HDMap, spec: Any, results: Sequence[LogResult], config: Config, rates: DetectionRates
+) -> list[Finding]:
+    """Accumulate and decide."""
+    return decide(accumulate(hdmap, spec, results, config), rates, decision_params(config))
+
+
+def realtime_factor(results: Sequence[LogResult]) -> float:
+    """Log seconds per wall second over the processed (not cached) logs; nan when none was processed."""
+    done = [r for r in results if not r.cached]
+    wall = sum(r.stages_s.get("total", 0.0) for r in done)
+    return sum(r.log_duration_s for r in done) / wall if wall > 0 else math.nan

@@ -1,0 +1,176 @@
+"""``validate``: many logs against one map -> a change report. Library entry point behind the CLI."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mapcheck.changes import DetectionRates
+from mapcheck.changes.decide import Finding
+from mapcheck.config import Config
+from mapcheck.hdmap import HDMap, load_map
+from mapcheck.io import write_text_atomic
+from mapcheck.pipeline import (
+    LogInput,
+    LogResult,
+    cache_key,
+    file_sha256,
+    load_cached,
+    process_log,
+    realtime_factor,
+    run_decisions,
+    save_cached,
+)
+from mapcheck.report import ReportInputs, write_report
+
+
+@dataclass(frozen=True)
+class ValidateResult:
+    """What a validate run produced."""
+
+    out_dir: Path
+    findings: list[Finding]
+    summary: dict[str, Any]
+    results: list[LogResult]
+
+
+def default_out_dir() -> Path:
+    """reports/<UTC date>/."""
+    return Path("reports") / dt.datetime.now(dt.UTC).strftime("%Y-%m-%d")
+
+
+def _rates(meta: dict[str, Any]) -> DetectionRates:
+    rb = (meta.get("metrics") or {}).get("range_bins")
+    if isinstance(rb, list):
+        return DetectionRates.from_metrics({"bins": rb})
+    if isinstance(rb, dict):
+        return DetectionRates.from_metrics(rb)
+    return DetectionRates()
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(model_path: str, threads: int) -> None:
+    from mapcheck.model.infer import Predictor
+
+    _WORKER["predictor"] = Predictor(model_path, threads=threads)
+
+
+def _work(log: LogInput, config_values: dict[str, Any]) -> LogResult:
+    return process_log(log, _WORKER["predictor"], Config(config_values))
+
+
+def validate(
+    logs: Sequence[LogInput],
+    map_path: str | Path,
+    out_dir: str | Path | None = None,
+    model: str | Path | None = None,
+    config: Config | None = None,
+    workers: int = 1,
+    cache_dir: str | Path | None = None,
+    progress: Callable[[str, float], None] | None = None,
+    hdmap: HDMap | None = None,
+) -> ValidateResult:
+    """Replay, detect, associate and decide over ``logs``; write the report to ``out_dir`` atomically."""
+    from mapcheck.model.checkpoint import default_checkpoint
+    from mapcheck.model.infer import Predictor
+
+    cfg = config or Config.default()
+    t_start = time.perf_counter()
+    hd = hdmap or load_map(map_path, cfg)
+    map_sha = file_sha256(Path(map_path))
+    model_path = default_checkpoint(model)
+    threads = int(cfg.get("model", "threads"))
+    predictor = Predictor(model_path, threads=threads)
+    model_sha = file_sha256(predictor.checkpoint.path)
+    cache = Path(cache_dir) if cache_dir is not None else Path(out_dir or default_out_dir()).parent / ".mapcheck-cache"
+    keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
+    results: dict[LogInput, LogResult] = {}
+    todo = []
+    for lg in logs:
+        hit = load_cached(cache, keys[lg])
+        if hit is not None:
+            results[lg] = hit
+            if progress:
+                progress(lg.name, 1.0)
+        else:
+            todo.append(lg)
+    if workers > 1 and len(todo) > 1:
+        ctx = mp.get_context("spawn")
+        per = max(1, threads // workers)
+        with ProcessPoolExecutor(min(workers, len(todo)), ctx, _init_worker, (str(model_path), per)) as pool:
+            futs = {lg: pool.submit(_work, lg, {k: dict(v) for k, v in cfg.values.items()}) for lg in todo}
+            for lg in todo:
+                results[lg] = futs[lg].result()
+                save_cached(cache, keys[lg], results[lg])
+                if progress:
+                    progress(lg.name, 1.0)
+    else:
+        for lg in todo:
+            cb = (lambda f, name=lg.name: progress(name, f)) if progress else None
+            results[lg] = process_log(lg, predictor, cfg, cb)
+            save_cached(cache, keys[lg], results[lg])
+    ordered = [results[lg] for lg in logs]
+    t0 = time.perf_counter()
+    findings = run_decisions(hd, predictor.spec, ordered, cfg, _rates(predictor.checkpoint.meta))
+    t_decide = time.perf_counter() - t0
+    decisive: dict[str, bytes] = {}
+    snaps = {(r.log, s): png for r in ordered for s, png in r.snapshots.items()}
+    for k, f in enumerate(findings):
+        key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
+        for frame in f.decisive_frames[:1]:
+            if f.finding in ("moved", "missing", "new") and frame in snaps:
+                decisive[key] = snaps[frame]
+    stages: dict[str, float] = {}
+    for r in ordered:
+        for name, v in r.stages_s.items():
+            stages[name] = stages.get(name, 0.0) + v
+    stages["decide"] = t_decide
+    rtf = realtime_factor(ordered)
+    info = ReportInputs(
+        inputs={
+            "map": {"path": str(map_path), "sha256": map_sha},
+            "logs": [
+                {
+                    "path": [str(p) for p in lg.paths],
+                    "name": lg.name,
+                    "sha256": results[lg].sha256,
+                    "frames": len(results[lg].frames),
+                    "duration_s": round(results[lg].log_duration_s, 3),
+                    "cached": results[lg].cached,
+                    "issues": results[lg].issues[:50],
+                }
+                for lg in logs
+            ],
+        },
+        model={
+            "name": predictor.checkpoint.path.name,
+            "sha256": model_sha,
+            "rates": {
+                "recall": list(_rates(predictor.checkpoint.meta).recall),
+                "precision": list(_rates(predictor.checkpoint.meta).precision),
+                "source": _rates(predictor.checkpoint.meta).source,
+            },
+        },
+        config_hash=cfg.digest(),
+        snapshots=decisive,
+        extra=None,
+    )
+    out = Path(out_dir) if out_dir is not None else default_out_dir()
+    summary = write_report(out, findings, hd.frame, info)
+    perf = {
+        "stages_s": {k: round(v, 3) for k, v in stages.items()},
+        "realtime_factor": None if math.isnan(rtf) else round(rtf, 2),
+        "wall_s": round(time.perf_counter() - t_start, 3),
+    }
+    write_text_atomic(out / "timing.json", json.dumps(perf, indent=1) + "\n")
+    return ValidateResult(out, findings, summary, ordered)
