@@ -18,7 +18,13 @@ from mapcheck.config import Config
 from mapcheck.errors import MapcheckError
 
 # Command modules under mapcheck.commands, each exposing COMMANDS (list of click commands).
-_COMMAND_MODULES: tuple[str, ...] = ("mapcheck.commands.map_cmd",)
+_COMMAND_MODULES: tuple[str, ...] = (
+    "mapcheck.commands.map_cmd",
+    "mapcheck.commands.model_cmd",
+    "mapcheck.commands.inspect_cmd",
+    "mapcheck.commands.grid_cmd",
+    "mapcheck.commands.simulate_cmd",
+)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

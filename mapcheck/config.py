@@ -37,6 +37,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "ground_topic": "",
         "max_gap_s": 0.5,
         "max_pose_jump_m": 5.0,
+        "lookahead_s": 1.0,  # how long a sweep waits for the pose sample after it (log time)
+        "map_frame": "map",
+        "base_frame": "base_link",
+        "lidar_extrinsic": "",  # "" = from /tf_static; else "x,y,z,roll_deg,pitch_deg,yaw_deg" base_link -> lidar
     },
     "grid": {
         "resolution_m": 0.26,

@@ -40,6 +40,7 @@ class ValidateResult:
     findings: list[Finding]
     summary: dict[str, Any]
     results: list[LogResult]
+    hdmap: HDMap
 
 
 def default_out_dir() -> Path:
@@ -173,4 +174,4 @@ def validate(
         "wall_s": round(time.perf_counter() - t_start, 3),
     }
     write_text_atomic(out / "timing.json", json.dumps(perf, indent=1) + "\n")
-    return ValidateResult(out, findings, summary, ordered)
+    return ValidateResult(out, findings, summary, ordered, hd)

@@ -99,7 +99,7 @@ def validate_cmd(
     if write_fixed_map:
         from mapcheck.hdmap.fix import write_fixed_map as wfm
 
-        wfm(map_path, res.findings, out / "fixed_map.osm")
+        wfm(map_path, res.findings, out / "fixed_map.osm", res.hdmap)
     click.echo(findings_table(res.findings))
     click.echo(f"report: {(out / 'report.html').resolve()}")
     if fail_on_change and any(f.finding in COUNTED for f in res.findings):

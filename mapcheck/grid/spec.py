@@ -38,7 +38,8 @@ class GridSpec:
             raise ConfigError(
                 f"grid of {h} x {w} cells is not divisible by {self.multiple}",
                 hint=f"use extents that give multiples of {self.multiple} cells, e.g. "
-                f"{self.suggest(self.ahead_m + self.behind_m):.2f} m long and {self.suggest(2 * self.side_m):.2f} m wide",
+                f"{self.suggest(self.ahead_m + self.behind_m):.2f} m long and "
+                f"{self.suggest(2 * self.side_m):.2f} m wide",
             )
 
     def _cells(self, length_m: float) -> int:
@@ -108,7 +109,9 @@ class GridSpec:
             rc = self.ego_to_cell(np.asarray(line, dtype=np.float64))
             pts = np.round(rc[:, ::-1] * (1 << shift) - 0.5 * (1 << shift)).astype(np.int32)  # (x=col, y=row)
             thickness = max(1, int(round(float(w) / self.resolution_m)))
-            cv2.polylines(mask, [pts.reshape(-1, 1, 2)], False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift)
+            cv2.polylines(
+                mask, [pts.reshape(-1, 1, 2)], False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift
+            )
         return mask
 
     def to_dict(self) -> dict[str, Any]:
@@ -119,3 +122,77 @@ class GridSpec:
     def from_dict(cls, data: dict[str, Any]) -> GridSpec:
         """Inverse of ``to_dict``."""
         return cls(**{k: data[k] for k in ("resolution_m", "ahead_m", "behind_m", "side_m", "multiple") if k in data})
+
+
+@dataclass(frozen=True)
+class WorldGrid:
+    """A square, map-aligned, rolling grid of ``size`` x ``size`` cells (the fusion accumulator's geometry).
+
+    Global cell (i, j) covers map x in [i res, (i+1) res) and y in [j res, (j+1) res). The array holds global
+    cells ``origin_i .. origin_i + size - 1`` (columns, along map x) and ``origin_j ..`` (rows, along map y):
+    ``array[row, col]`` is global cell (origin_i + col, origin_j + row). ``corner_m`` is the map x, y of the
+    array's (0, 0) corner; "local" coordinates are map x, y minus ``corner_m`` (kept small for float32).
+    Continuous (row, col) put cell centres at integer + 0.5, like GridSpec; ``pixel_T_map`` gives OpenCV pixel
+    coordinates (x = col, y = row, centres at integers).
+    """
+
+    resolution_m: float
+    size: int
+    origin_i: int = 0
+    origin_j: int = 0
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.resolution_m) or self.resolution_m <= 0 or self.size <= 0:
+            raise ConfigError(f"invalid world grid: resolution {self.resolution_m} m, size {self.size}")
+
+    @classmethod
+    def covering(cls, spec: GridSpec, recentre_m: float, margin_m: float = 2.0) -> WorldGrid:
+        """The smallest grid (cells a multiple of 32) holding the rotated ``spec`` crop within ``recentre_m``."""
+        reach = math.hypot(max(spec.ahead_m, spec.behind_m), spec.side_m) + recentre_m + margin_m
+        cells = math.ceil(2 * reach / spec.resolution_m / 32) * 32
+        return cls(spec.resolution_m, cells)
+
+    @property
+    def corner_m(self) -> FloatArray:
+        """(2,) map x, y of the array's (0, 0) corner."""
+        return np.array([self.origin_i * self.resolution_m, self.origin_j * self.resolution_m])
+
+    @property
+    def center_m(self) -> FloatArray:
+        """(2,) map x, y of the array's centre."""
+        return self.corner_m + 0.5 * self.size * self.resolution_m
+
+    def centred_on(self, xy_map: FloatArray) -> WorldGrid:
+        """The same grid shifted by whole cells so that ``xy_map`` lies in its central cell."""
+        i = math.floor(float(xy_map[0]) / self.resolution_m) - self.size // 2
+        j = math.floor(float(xy_map[1]) / self.resolution_m) - self.size // 2
+        return WorldGrid(self.resolution_m, self.size, i, j)
+
+    def offset_m(self, xy_map: FloatArray) -> float:
+        """Largest per-axis distance (m) of ``xy_map`` from the grid centre."""
+        d = np.asarray(xy_map, dtype=np.float64)[:2] - self.center_m
+        return float(np.max(np.abs(d)))
+
+    def map_to_cell(self, xy_map: FloatArray) -> FloatArray:
+        """(N, 2) map x, y -> (N, 2) continuous (row, col)."""
+        p = np.asarray(xy_map, dtype=np.float64).reshape(-1, 2) - self.corner_m
+        return np.column_stack([p[:, 1] / self.resolution_m, p[:, 0] / self.resolution_m])
+
+    def cell_to_map(self, rc: FloatArray) -> FloatArray:
+        """(N, 2) continuous (row, col) -> (N, 2) map x, y."""
+        q = np.asarray(rc, dtype=np.float64).reshape(-1, 2)
+        return np.column_stack([q[:, 1] * self.resolution_m, q[:, 0] * self.resolution_m]) + self.corner_m
+
+    def local_to_index(self, x_local: np.ndarray, y_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Integer (rows, cols, inside) of local coordinates (map minus ``corner_m``; float32 is fine)."""
+        inv = np.float32(1.0 / self.resolution_m)
+        cols = np.floor(x_local * inv).astype(np.int32)
+        rows = np.floor(y_local * inv).astype(np.int32)
+        inside = (cols >= 0) & (cols < self.size) & (rows >= 0) & (rows < self.size)
+        return rows, cols, inside
+
+    def pixel_T_map(self) -> FloatArray:
+        """3x3 affine: map x, y -> OpenCV pixel (x = col, y = row) with cell centres at integers."""
+        s = 1.0 / self.resolution_m
+        c = self.corner_m
+        return np.array([[s, 0.0, -c[0] * s - 0.5], [0.0, s, -c[1] * s - 0.5], [0.0, 0.0, 1.0]])

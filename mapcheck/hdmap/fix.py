@@ -13,18 +13,23 @@ from pathlib import Path
 
 from mapcheck.changes.decide import Finding
 from mapcheck.errors import MapError
-from mapcheck.hdmap import load_map
+from mapcheck.hdmap import HDMap, load_map
 from mapcheck.hdmap.osm import _check_no_entities
 from mapcheck.io import write_bytes_atomic
 from mapcheck.typing import FloatArray
 
 
-def write_fixed_map(map_path: str | Path, findings: Sequence[Finding], out_path: str | Path) -> int:
-    """Apply moved/missing/new findings to the OSM at ``map_path``; returns the number of changes written."""
+def write_fixed_map(
+    map_path: str | Path, findings: Sequence[Finding], out_path: str | Path, hdmap: HDMap | None = None
+) -> int:
+    """Apply moved/missing/new findings to the OSM at ``map_path``; returns the number of changes written.
+
+    ``hdmap`` is the map as the findings were made on (its frame converts their geometry); loaded if None.
+    """
     src = Path(map_path)
     if src.suffix.lower() not in (".osm", ".xml"):
         raise MapError("--write-fixed-map needs a Lanelet2 .osm map", where=str(src), hint="drop --write-fixed-map")
-    hd = load_map(src, tolerant=True)
+    hd = hdmap if hdmap is not None else load_map(src, tolerant=True)
     _check_no_entities(src)
     tree = ET.parse(src)
     root = tree.getroot()

@@ -139,3 +139,4 @@ class SensorFrame:
     tracks: TrackedObjects | None = None
     ground: dict[str, GroundLayer] = field(default_factory=dict)
     pose_source: str = "odometry"
+    extrinsic_source: str = "tf"  # tf (from /tf_static or /tf) | config | identity (none found: a default)

@@ -25,7 +25,7 @@ def test_fixed_map_applies_moved_missing_new(tmp_path: Path) -> None:
     acc.add_frames(_frames([lines[0], moved, lines[3], new_line], seed=1))
     findings = decide(acc)
     out = tmp_path / "fixed.osm"
-    assert write_fixed_map(src, findings, out) == 3
+    assert write_fixed_map(src, findings, out, hd) == 3
     fixed = load_map(out, origin="49.0,8.4")
     assert ids["stop2"] not in fixed.stop_lines
     assert np.abs(fixed.stop_lines[ids["stop1"]].xy_m - moved).max() < 0.2
