@@ -58,6 +58,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "lines": {
         "merge_dist_m": 0.3,
         "merge_angle_deg": 8.0,
+        "merge_max_gap_m": 3.0,  # the paper sets no gap limit; without one, aligned noise chains into long lines
         "min_length_m": 1.0,
     },
     "associate": {

@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -97,72 +97,104 @@ def snapshot_png(grid: GridFrame, prob: np.ndarray, detections_ego: Sequence[Seg
     return bytes(buf.tobytes())
 
 
+@dataclass
+class ReplayStats:
+    """What a prediction pass learned about its log besides the predictions."""
+
+    duration_s: float = 0.0
+    issues: list[str] = field(default_factory=list)
+    stages_s: dict[str, float] = field(default_factory=lambda: {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0})
+    frames: int = 0
+
+
+def iter_predictions(
+    log: LogInput,
+    predictor: Any,
+    config: Config,
+    stats: ReplayStats,
+    progress: Callable[[float], None] | None = None,
+) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
+    """Yield (grid, probability, ego-frame segments) every 1/``validate.inference_hz`` s of log time.
+
+    Every sweep is fused; inference runs in batches of the predictor's batch size.
+    """
+    from mapcheck.logs.replay import open_log
+
+    spec = predictor.spec
+    fuser = Fuser(spec, config)
+    period_ns = int(1e9 / float(config.get("validate", "inference_hz")))
+    threshold = float(config.get("model", "threshold"))
+    merge = (
+        float(config.get("lines", "merge_dist_m")),
+        float(config.get("lines", "merge_angle_deg")),
+        float(config.get("lines", "merge_max_gap_m")),
+    )
+    min_len = float(config.get("lines", "min_length_m"))
+    batch = max(1, int(getattr(predictor, "batch_size", 4)))
+    st = stats.stages_s
+
+    def flush(pending: list[GridFrame]) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
+        t0 = time.perf_counter()
+        probs = predictor.predict(np.stack([g.grid for g in pending]))
+        st["inference"] += time.perf_counter() - t0
+        for g, prob in zip(pending, probs, strict=True):
+            t0 = time.perf_counter()
+            segs = mask_to_segments(prob, spec, threshold, 3, min_len, merge[0], merge[1], merge[2])
+            st["lines"] += time.perf_counter() - t0
+            yield g, prob, segs
+
+    with open_log(list(log.paths), config) as replay:
+        stats.duration_s = float(replay.duration_s)
+        next_ns: int | None = None
+        start_ns: int | None = None
+        pending: list[GridFrame] = []
+        t0 = time.perf_counter()
+        for frame in replay.frames():
+            fuser.update(frame)
+            stats.frames += 1
+            if start_ns is None:
+                start_ns = frame.stamp_ns
+                next_ns = frame.stamp_ns + period_ns
+            assert next_ns is not None
+            if frame.stamp_ns < next_ns:
+                continue
+            next_ns += period_ns * max(1, (frame.stamp_ns - next_ns) // period_ns + 1)
+            pending.append(fuser.snapshot())
+            if progress is not None and stats.duration_s > 0:
+                progress(min(1.0, (frame.stamp_ns - start_ns) / 1e9 / stats.duration_s))
+            if len(pending) >= batch:
+                st["replay_fusion"] += time.perf_counter() - t0
+                yield from flush(pending)
+                pending = []
+                t0 = time.perf_counter()
+        st["replay_fusion"] += time.perf_counter() - t0
+        if pending:
+            yield from flush(pending)
+        stats.issues = [str(i) for i in replay.issues]
+    if start_ns is None:
+        raise LogError("the log has no usable lidar sweeps", where=log.name, hint="check `mapcheck inspect LOG`")
+
+
 def process_log(
     log: LogInput,
     predictor: Any,
     config: Config,
     progress: Callable[[float], None] | None = None,
 ) -> LogResult:
-    """Replay one log, fuse every sweep, run inference at ``validate.inference_hz`` of log time."""
-    from mapcheck.logs.replay import open_log
-
+    """Detections (map frame) and snapshots of one log at ``validate.inference_hz``."""
     t_all = time.perf_counter()
-    stages = {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0}
-    spec = predictor.spec
-    fuser = Fuser(spec, config)
-    period_ns = int(1e9 / float(config.get("validate", "inference_hz")))
-    threshold = float(config.get("model", "threshold"))
-    merge_d = float(config.get("lines", "merge_dist_m"))
-    merge_a = float(config.get("lines", "merge_angle_deg"))
-    min_len = float(config.get("lines", "min_length_m"))
+    stats = ReplayStats()
     frames: list[FrameDetections] = []
     snaps: dict[int, bytes] = {}
-    pending: list[GridFrame] = []
-    batch = max(1, int(getattr(predictor, "batch_size", 4)))
-
-    def flush() -> None:
-        if not pending:
-            return
+    for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
         t0 = time.perf_counter()
-        probs = predictor.predict(np.stack([g.grid for g in pending]))
-        stages["inference"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for g, prob in zip(pending, probs, strict=True):
-            segs = mask_to_segments(prob, spec, threshold, 3, min_len, merge_d, merge_a)
-            pose = g.map_T_ego.to_se2()
-            dets = tuple(s.transformed(pose, "map") for s in segs)
-            frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets))
-            snaps[g.stamp_ns] = snapshot_png(g, prob, segs)
-        stages["lines"] += time.perf_counter() - t0
-        pending.clear()
-
-    with open_log(list(log.paths), config) as replay:
-        duration = float(replay.duration_s)
-        next_ns: int | None = None
-        start_ns: int | None = None
-        t0 = time.perf_counter()
-        for frame in replay.frames():
-            fuser.update(frame)
-            if start_ns is None:
-                start_ns = frame.stamp_ns
-                next_ns = frame.stamp_ns + period_ns
-            assert next_ns is not None
-            if frame.stamp_ns >= next_ns:
-                next_ns += period_ns * max(1, (frame.stamp_ns - next_ns) // period_ns + 1)
-                pending.append(fuser.snapshot())
-                if progress is not None and duration > 0:
-                    progress(min(1.0, (frame.stamp_ns - start_ns) / 1e9 / duration))
-                if len(pending) >= batch:
-                    stages["replay_fusion"] += time.perf_counter() - t0
-                    flush()
-                    t0 = time.perf_counter()
-        stages["replay_fusion"] += time.perf_counter() - t0
-        flush()
-        issues = [str(i) for i in replay.issues]
-    if start_ns is None:
-        raise LogError("the log has no usable lidar sweeps", where=log.name, hint="check `mapcheck inspect LOG`")
+        pose = g.map_T_ego.to_se2()
+        frames.append(FrameDetections(log.name, g.stamp_ns, pose, tuple(s.transformed(pose, "map") for s in segs)))
+        snaps[g.stamp_ns] = snapshot_png(g, prob, segs)
+        stats.stages_s["lines"] += time.perf_counter() - t0
+    stages = dict(stats.stages_s)
     stages["total"] = time.perf_counter() - t_all
-    return LogResult(log.name, log.sha256(), frames, snaps, issues, stages, duration)
+    return LogResult(log.name, log.sha256(), frames, snaps, stats.issues, stages, stats.duration_s)
 
 
 # ---------------------------------------------------------------- cache

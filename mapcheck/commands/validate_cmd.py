@@ -107,3 +107,30 @@ def validate_cmd(
 
 
 COMMANDS: list[click.Command] = [validate_cmd]
+
+
+@click.command("demo")
+@click.option(
+    "--out", "out_dir", type=click.Path(file_okay=False), default=None, help="Report folder (default reports/demo/)."
+)
+@click.option(
+    "--work",
+    "work_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Where the simulated town, logs and cache go (default <out>/../.demo-work).",
+)
+@click.option("--model", "model_path", type=click.Path(), default=None, help="Checkpoint (default: packaged).")
+def demo_cmd(out_dir: str | None, work_dir: str | None, model_path: str | None) -> None:
+    """Simulate a town, a stale map with known changes and drives; validate; compare with the truth."""
+    from mapcheck.demo import run_demo, score_table
+
+    out = Path(out_dir) if out_dir else Path("reports") / "demo"
+    work = Path(work_dir) if work_dir else out.parent / ".demo-work"
+    res, score = run_demo(out, work, model=model_path, say=click.echo)
+    click.echo(findings_table(res.findings))
+    click.echo(score_table(score))
+    click.echo(f"report: {(out / 'report.html').resolve()}")
+
+
+COMMANDS.append(demo_cmd)
