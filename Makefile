@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint typecheck unit demo clean
+.PHONY: install test lint typecheck unit demo example-report clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,14 @@ unit: $(STAMP)
 	$(VENV)/bin/pytest
 
 test: lint typecheck unit
+
+# The embedded default: simulate a town, a stale map and drives, validate, compare with the truth.
+demo: $(STAMP)
+	$(VENV)/bin/mapcheck demo --out reports/demo
+
+# The committed example report (reports/example/) is regenerated from the demo, never edited by hand.
+example-report: $(STAMP)
+	$(VENV)/bin/mapcheck demo --out reports/example --work build/demo-work
 
 clean:
 	rm -rf $(VENV) build *.egg-info
