@@ -24,6 +24,9 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "mapcheck.commands.inspect_cmd",
     "mapcheck.commands.grid_cmd",
     "mapcheck.commands.simulate_cmd",
+    "mapcheck.commands.simulate_drive",
+    "mapcheck.commands.evaluate_cmd",
+    "mapcheck.commands.validate_cmd",
 )
 
 

@@ -1,0 +1,222 @@
+"""Open the files of a (split) drive log as sources that yield raw messages in log-time order.
+
+One source per file (or per rosbag2 folder with metadata.yaml), each through rosbags' AnyReader with mapcheck's
+typestore as default; files are recognized by content (magic bytes), not by name. A file rosbags cannot open
+(a truncated ROS 1 bag or MCAP) is scanned front to back by ``mapcheck.logs.recover`` instead; one that cannot
+be read at all is reported and left out, and only when nothing is readable is it an error.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader
+
+from mapcheck.errors import InputNotFoundError, LogError
+from mapcheck.logs.issues import IssueLog, ReplayIssue
+from mapcheck.logs.msgs import typestore
+from mapcheck.logs.recover import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC, McapSalvage, Ros1Salvage
+
+LOG_SUFFIXES: tuple[str, ...] = (".bag", ".db3", ".mcap")
+_FMT_SUFFIX = {"ros1": ".bag", "sqlite3": ".db3", "mcap": ".mcap"}
+
+RawMessage = tuple[int, str, str, Any, "Source"]  # log_ns, topic, msgtype, raw bytes, source
+
+
+@dataclass
+class TopicCount:
+    """Message type and count of one topic in one source."""
+
+    msgtype: str
+    count: int
+
+
+@dataclass
+class Source:
+    """One readable file or rosbag2 folder of a log."""
+
+    path: Path
+    fmt: str  # ros1 | sqlite3 | mcap | rosbag2
+    topics: dict[str, TopicCount] = field(default_factory=dict)
+    start_ns: int = 0
+    end_ns: int = 0
+    salvaged: bool = False
+    reader: Any = None
+    salvage: Any = None
+    store: Any = None
+    tmpdir: Path | None = None
+
+    def has_type(self, msgtype: str) -> bool:
+        """True when this source can deserialize ``msgtype``."""
+        return self.store is not None and msgtype in self.store.types
+
+    def deserialize(self, data: Any, msgtype: str) -> Any:
+        """A rosbags message object (raises on unknown types or bad bytes)."""
+        if self.reader is not None:
+            return self.reader.deserialize(data, msgtype)
+        if self.fmt == "ros1":
+            return self.store.deserialize_ros1(data, msgtype)
+        return self.store.deserialize_cdr(data, msgtype)
+
+    def messages(self, topics: set[str] | None, issues: IssueLog, start_ns: int | None = None) -> Iterator[RawMessage]:
+        """Raw messages of ``topics`` (None: all) in log-time order from ``start_ns``; a read error ends the source."""
+        last = self.start_ns
+        n = 0
+        if self.salvage is not None:
+            scanner = self.salvage.__class__(self.path, *([] if self.fmt == "ros1" else [typestore()]))
+            for rec in scanner.messages():
+                if (topics is None or rec.topic in topics) and (start_ns is None or rec.log_ns >= start_ns):
+                    yield rec.log_ns, rec.topic, rec.msgtype, rec.data, self
+            self.store = scanner.store
+            return
+        conns = [c for c in self.reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        try:
+            for conn, log_ns, data in self.reader.messages(connections=conns, start=start_ns):
+                last, n = log_ns, n + 1
+                yield log_ns, conn.topic, conn.msgtype, data, self
+        except Exception as exc:  # noqa: BLE001 - any damage ends this file, the rest of the log goes on
+            issues.add(
+                ReplayIssue(
+                    "log_truncated",
+                    "error",
+                    f"{self.path} broke after {n} messages (log time {last / 1e9:.3f} s): {exc}; "
+                    "messages up to there are used",
+                    source=str(self.path),
+                    stamp_ns=last,
+                )
+            )
+
+    def close(self) -> None:
+        """Release files and temp links."""
+        if self.reader is not None:
+            try:
+                self.reader.close()
+            except Exception:  # noqa: BLE001
+                pass
+            self.reader = None
+        if self.tmpdir is not None:
+            shutil.rmtree(self.tmpdir, ignore_errors=True)
+            self.tmpdir = None
+
+
+def sniff(path: Path) -> str:
+    """The format of a file by its magic bytes: ros1 | mcap | sqlite3 | unknown."""
+    with path.open("rb") as f:
+        head = f.read(16)
+    if head.startswith(ROS1_MAGIC[:9]):
+        return "ros1"
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(SQLITE_MAGIC):
+        return "sqlite3"
+    return "unknown"
+
+
+def expand_paths(paths: Sequence[str | Path]) -> list[tuple[Path, str]]:
+    """(path, fmt) of every file or rosbag2 folder a list of log arguments names."""
+    if not paths:
+        raise LogError("no log given", hint="pass one or more .bag, .db3, .mcap files or rosbag2 folders")
+    out: list[tuple[Path, str]] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise InputNotFoundError(f"log not found: {p}", hint="check the path")
+        if p.is_dir():
+            if (p / "metadata.yaml").is_file():
+                out.append((p, "rosbag2"))
+                continue
+            files = sorted(x for x in p.iterdir() if x.is_file() and x.suffix in LOG_SUFFIXES)
+            if not files:
+                raise LogError(f"folder has no metadata.yaml and no .bag/.db3/.mcap files: {p}", hint="pass a log")
+            out.extend((f, sniff(f)) for f in files)
+        else:
+            out.append((p, sniff(p)))
+    return out
+
+
+def _reader_path(path: Path, fmt: str) -> tuple[Path, Path | None]:
+    """Rosbags picks readers by suffix: link files with another suffix into a private temp folder."""
+    if fmt == "rosbag2" or path.suffix == _FMT_SUFFIX.get(fmt):
+        return path, None
+    tmp = Path(tempfile.mkdtemp(prefix="mapcheck-log-"))
+    link = tmp / f"{path.stem or 'log'}{_FMT_SUFFIX[fmt]}"
+    os.symlink(path.resolve(), link)
+    return link, tmp
+
+
+def _open_one(path: Path, fmt: str, issues: IssueLog) -> Source | None:
+    if fmt == "unknown":
+        issues.add(ReplayIssue("unreadable_file", "error", f"{path} is not a ROS 1 bag, MCAP or sqlite3 file",
+                               source=str(path)))
+        return None
+    link, tmp = _reader_path(path, fmt)
+    try:
+        reader = AnyReader([link], default_typestore=typestore())
+        reader.open()
+    except Exception as exc:  # noqa: BLE001 - fall back to salvage below
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return _salvage(path, fmt, str(exc), issues)
+    src = Source(path, fmt, reader=reader, store=reader.typestore, tmpdir=tmp)
+    for topic, info in reader.topics.items():
+        src.topics[topic] = TopicCount(info.msgtype or "?", int(info.msgcount))
+    if reader.message_count:
+        src.start_ns, src.end_ns = int(reader.start_time), int(reader.end_time)
+    return src
+
+
+def _salvage(path: Path, fmt: str, why: str, issues: IssueLog) -> Source | None:
+    scanner: Any
+    if fmt == "ros1":
+        scanner = Ros1Salvage(path)
+    elif fmt == "mcap":
+        scanner = McapSalvage(path, typestore())
+    else:
+        issues.add(ReplayIssue("unreadable_file", "error", f"{path} cannot be read: {why}", source=str(path)))
+        return None
+    first = last = None
+    for rec in scanner.messages():
+        first = rec.log_ns if first is None else min(first, rec.log_ns)
+        last = rec.log_ns if last is None else max(last, rec.log_ns)
+    res = scanner.result
+    if first is None or last is None:
+        issues.add(ReplayIssue("unreadable_file", "error", f"{path} cannot be read: {why}; no complete message "
+                               f"found ({res.reason or 'empty'})", source=str(path)))
+        return None
+    src = Source(path, fmt, salvaged=True, salvage=scanner, store=scanner.store, start_ns=first, end_ns=last + 1)
+    for topic, msgtype in res.topics.items():
+        src.topics[topic] = TopicCount(msgtype, res.counts.get(topic, 0))
+    where = "its end" if res.broke_at is None else f"byte {res.broke_at} of {res.size} ({res.reason})"
+    issues.add(ReplayIssue("log_truncated", "error",
+                           f"{path} has no usable index ({why}); read front to back up to {where}: "
+                           f"{sum(res.counts.values())} messages up to log time {last / 1e9:.3f} s are used",
+                           source=str(path), stamp_ns=last))
+    return src
+
+
+def open_sources(paths: Sequence[str | Path], issues: IssueLog) -> list[Source]:
+    """Open every file of a log; raises LogError only when none is readable."""
+    found = expand_paths(paths)
+    sources = [s for s in (_open_one(p, f, issues) for p, f in found) if s is not None]
+    if not sources:
+        reasons = "; ".join(i.message for i in issues.items if i.kind == "unreadable_file")
+        raise LogError(f"no readable drive log ({reasons})", where=", ".join(str(p) for p, _ in found),
+                       hint="pass ROS 1 .bag, rosbag2 sqlite3 .db3 or .mcap files")
+    return sources
+
+
+def merged_messages(sources: Sequence[Source], topics: set[str] | None, issues: IssueLog,
+                    start_ns: int | None = None) -> Iterator[RawMessage]:
+    """All sources' messages (of ``topics``, from log time ``start_ns``) merged by log time."""
+    if topics is not None and not topics:
+        return
+    yield from heapq.merge(*(s.messages(topics, issues, start_ns) for s in sources), key=lambda m: m[0])

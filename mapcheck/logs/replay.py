@@ -1,0 +1,318 @@
+"""Streaming replay of a drive log: ``open_log(paths, config) -> LogReplay``; ``frames()`` yields SensorFrames.
+
+Messages are read once, merged by log time across the files of a split log. Each lidar sweep waits (at most
+``logs.lookahead_s`` of log time) for the first pose sample at or after its stamp, is then interpolated between
+the samples around it and emitted with the latest tracks and ground layers at or before its stamp. Only poses
+inside a short window, the waiting sweeps and the latest tracks/layers are held: memory is flat in log length.
+Gaps, jumps, out-of-order stamps and broken files become ``ReplayIssue``s; affected sweeps are skipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from mapcheck.config import Config
+from mapcheck.errors import ConfigError, LogError
+from mapcheck.geo import SE3, MapFrame
+from mapcheck.logs import adapters
+from mapcheck.logs.issues import IssueLog, ReplayIssue
+from mapcheck.logs.pointcloud import decode_pointcloud2
+from mapcheck.logs.poses import GnssPoser, PoseTrack, TfTree
+from mapcheck.logs.reader import Source, merged_messages, open_sources
+from mapcheck.logs.roles import AUTOWARE_TRACKS, NAVSATFIX, POSE_KINDS, TF_STATIC_TOPIC, TF_TOPIC, Roles, resolve_roles
+from mapcheck.logs.types import GroundLayer, LidarSweep, PoseSample, SensorFrame, TrackedObjects
+
+
+def parse_extrinsic(text: str) -> SE3 | None:
+    """``"x,y,z,roll_deg,pitch_deg,yaw_deg"`` (base_link -> lidar) -> SE3; "" -> None."""
+    if not text.strip():
+        return None
+    try:
+        x, y, z, r, p, w = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise ConfigError(f"logs.lidar_extrinsic {text!r} is not 6 numbers",
+                          hint="use x,y,z,roll_deg,pitch_deg,yaw_deg") from exc
+    cr, sr, cp, sp, cy, sy = (f(math.radians(a)) for a in (r, p, w) for f in (math.cos, math.sin))
+    R = [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+         [-sp, cp * sr, cp * cr]]
+    return SE3(R, [x, y, z])  # type: ignore[arg-type]
+
+
+class _PoseFeed:
+    """Turns pose-role messages (Odometry, PoseStamped, /tf chain, NavSatFix) into PoseSamples."""
+
+    def __init__(self, replay: LogReplay, tree: TfTree, issues: IssueLog) -> None:
+        self.kind = replay.pose_kind
+        self.topic = replay.roles.topic("pose")
+        self.map_frame, self.base_frame = replay.map_frame_id, replay.base_frame_id
+        self.tree, self.issues = tree, issues
+        self.gnss = GnssPoser(replay.map_frame) if self.kind == "gnss" else None
+        self.replay = replay
+        self._warned_frame = False
+
+    def _frame_warning(self, frame_id: str) -> None:
+        if frame_id and frame_id != self.map_frame and not self._warned_frame:
+            self._warned_frame = True
+            self.issues.add(ReplayIssue("pose_frame", "info", f"{self.topic}: poses are in frame {frame_id!r}, "
+                                        f"not {self.map_frame!r}; used as the map frame", topic=self.topic))
+
+    def feed(self, msg: Any, msgtype: str, log_ns: int) -> list[PoseSample]:
+        if self.kind in ("odometry", "pose"):
+            sample, frame_id, _ = adapters.pose_sample(msg, msgtype, log_ns)
+            self._frame_warning(frame_id)
+            return [sample]
+        if self.kind == "gnss":
+            assert self.gnss is not None
+            out = self.gnss.add(adapters.gnss_fix(msg, log_ns))
+            if self.replay.map_frame is None:
+                self.replay.map_frame = self.gnss.map_frame
+            return out
+        return []
+
+    def tf_update(self, child: str, stamp_ns: int) -> list[PoseSample]:
+        if self.kind != "tf" or child != self.base_frame:
+            return []
+        T = self.tree.chain(self.map_frame, self.base_frame)
+        if T is None:
+            root = self.tree.path_frames(self.base_frame)[-1]
+            if root == self.base_frame:
+                return []
+            self._frame_warning(root)
+            T = self.tree.chain(root, self.base_frame)
+        return [] if T is None else [PoseSample(stamp_ns, T, "tf")]
+
+    def flush(self) -> list[PoseSample]:
+        return self.gnss.flush() if self.gnss is not None else []
+
+
+class LogReplay:
+    """A drive log opened for replay (use as a context manager or call ``close``)."""
+
+    def __init__(self, paths: Sequence[str | Path], config: Config | None = None,
+                 map_frame: MapFrame | None = None) -> None:
+        self.config = config or Config.default()
+        g = self.config.get
+        self.max_gap_ns = int(float(g("logs", "max_gap_s")) * 1e9)
+        self.max_jump_m = float(g("logs", "max_pose_jump_m"))
+        self.lookahead_ns = int(float(g("logs", "lookahead_s")) * 1e9)
+        self.map_frame_id = str(g("logs", "map_frame"))
+        self.base_frame_id = str(g("logs", "base_frame"))
+        self.config_extrinsic = parse_extrinsic(str(g("logs", "lidar_extrinsic")))
+        self.map_frame = map_frame
+        self._open_issues = IssueLog()
+        self._run_issues = IssueLog()
+        self.stats: dict[str, int] = {}  # buffer peaks of the last frames() run: pending_sweeps, pose_samples
+        self.sources: list[Source] = open_sources(paths, self._open_issues)
+        self.paths = [s.path for s in self.sources]
+        self.where = ", ".join(str(p) for p in self.paths)
+        self.types: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        for s in self.sources:
+            for topic, tc in s.topics.items():
+                self.types.setdefault(topic, tc.msgtype)
+                self.counts[topic] = self.counts.get(topic, 0) + tc.count
+        self.start_ns = min(s.start_ns for s in self.sources)
+        self.end_ns = max(s.end_ns for s in self.sources)
+        self.roles: Roles = resolve_roles(self.types, self.config)
+        for role, choice in self.roles.choices.items():
+            if choice.topic and choice.msgtype and not any(s.has_type(choice.msgtype) for s in self.sources):
+                self._open_issues.add(ReplayIssue(
+                    "unknown_type", "error", f"{choice.topic}: type {choice.msgtype} has no definition in the log "
+                    f"or mapcheck's typestore; the {role} role is not used", topic=choice.topic))
+                self.roles.choices[role] = dataclasses.replace(choice, topic=None, how="none",
+                                                               problem=f"type {choice.msgtype} unknown")
+        pose = self.roles.choices["pose"]
+        self.pose_kind = POSE_KINDS.get(pose.msgtype or "", "none")
+
+    # ---- bookkeeping ---------------------------------------------------------------------------------------
+    @property
+    def issues(self) -> list[ReplayIssue]:
+        """Issues found on opening and in the last ``frames``/``iter_poses``/``check`` run."""
+        return self._open_issues.items + self._run_issues.items
+
+    @property
+    def duration_s(self) -> float:
+        """Log-time span of all messages."""
+        return max(0, self.end_ns - self.start_ns) / 1e9
+
+    def __enter__(self) -> LogReplay:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close all files."""
+        for s in self.sources:
+            s.close()
+
+    def _deser(self, src: Source, raw: Any, msgtype: str, topic: str, log_ns: int) -> Any:
+        try:
+            return src.deserialize(raw, msgtype)
+        except Exception as exc:  # noqa: BLE001 - one bad message must not end the replay
+            self._run_issues.add(ReplayIssue("decode_error", "warning", f"{topic}: message at log time "
+                                             f"{log_ns / 1e9:.3f} s cannot be deserialized ({exc})", topic=topic,
+                                             stamp_ns=log_ns, source=str(src.path)))
+            return None
+
+    # ---- poses ---------------------------------------------------------------------------------------------
+    def _need_pose(self) -> None:
+        self.roles.require("pose", self.where)
+
+    def _stream(self, roles: Sequence[str], start_log_ns: int | None = None) -> Iterator[tuple[str, Any, str, int]]:
+        """(role, message, msgtype, log_ns) for the given roles plus tf/tf_static, from ``start_log_ns`` on."""
+        topic_role: dict[str, str] = {}
+        for role in roles:
+            t = self.roles.topic(role)
+            if role == "pose" and self.pose_kind == "tf":
+                continue  # the /tf topic itself carries the pose
+            if t:
+                topic_role.setdefault(t, role)
+        for t, role in ((TF_TOPIC, "tf"), (TF_STATIC_TOPIC, "tf_static")):
+            if t in self.types:
+                topic_role.setdefault(t, role)
+        static = {TF_STATIC_TOPIC} if start_log_ns is not None and TF_STATIC_TOPIC in topic_role else set()
+        if static:  # latched extrinsics are read from the start, everything else from start_log_ns
+            for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, static, self._run_issues):
+                msg = self._deser(src, raw, msgtype, topic, log_ns)
+                if msg is not None:
+                    yield "tf_static", msg, msgtype, log_ns
+        wanted = set(topic_role) - static
+        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, wanted, self._run_issues, start_log_ns):
+            role = topic_role[topic]
+            if role == "lidar":
+                yield role, (src, raw), msgtype, log_ns  # deserialized lazily by the caller
+                continue
+            msg = self._deser(src, raw, msgtype, topic, log_ns)
+            if msg is not None:
+                yield role, msg, msgtype, log_ns
+
+    def _pose_step(self, role: str, msg: Any, msgtype: str, log_ns: int, tree: TfTree, feed: _PoseFeed,
+                   track: PoseTrack) -> list[PoseSample]:
+        """Handle a pose/tf message; returns the samples the track accepted."""
+        samples: list[PoseSample] = []
+        try:
+            if role in ("tf", "tf_static"):
+                skip = None if self.pose_kind == "tf" or role == "tf_static" else self.base_frame_id
+                for parent, child, stamp, T in adapters.tf_edges(msg, log_ns, skip):
+                    tree.add(parent, child, stamp, T, role == "tf_static")
+                    if role == "tf":
+                        samples += feed.tf_update(child, stamp)
+            elif role == "pose":
+                samples = feed.feed(msg, msgtype, log_ns)
+        except Exception as exc:  # noqa: BLE001 - GeoError, bad fields: drop the sample
+            self._run_issues.warn("invalid_pose", f"{self.roles.topic('pose')}: pose at log time "
+                                  f"{log_ns / 1e9:.3f} s dropped ({exc})", topic=self.roles.topic("pose"))
+            return []
+        return [s for s in samples if track.add(s)]
+
+    def _track(self) -> PoseTrack:
+        window = max(10 * 10**9, 4 * self.lookahead_ns, 4 * self.max_gap_ns)
+        return PoseTrack(self.max_gap_ns, self.max_jump_m, window, self._run_issues, self.roles.topic("pose") or "")
+
+    def iter_poses(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[PoseSample]:
+        """Every accepted pose sample (map_T_base) in stamp order; works on logs without lidar."""
+        self._need_pose()
+        self._run_issues = IssueLog()
+        if self.pose_kind == "gnss":
+            self._run_issues.add(ReplayIssue("gnss_pose", "info", "poses come from GNSS fixes (heading from motion)",
+                                             topic=self.roles.topic("pose")))
+        tree, track = TfTree(), self._track()
+        feed = _PoseFeed(self, tree, self._run_issues)
+        lo, hi = start_ns if start_ns is not None else -(2**63), end_ns if end_ns is not None else 2**63
+        for role, msg, msgtype, log_ns in self._stream(["pose"]):
+            for s in self._pose_step(role, msg, msgtype, log_ns, tree, feed, track):
+                if lo <= s.stamp_ns <= hi:
+                    yield s
+        for s in feed.flush():
+            if track.add(s) and lo <= s.stamp_ns <= hi:
+                yield s
+
+    # ---- frames --------------------------------------------------------------------------------------------
+    def sweeps(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[LidarSweep]:
+        """Decoded lidar sweeps with no pose alignment (for inspection and benchmarks)."""
+        lidar = self.roles.require("lidar", self.where)
+        self._run_issues = IssueLog()
+        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, {str(lidar.topic)}, self._run_issues):
+            msg = self._deser(src, raw, msgtype, topic, log_ns)
+            if msg is None:
+                continue
+            stamp = adapters.stamp_ns(msg, log_ns)
+            if (start_ns is not None and stamp < start_ns) or (end_ns is not None and stamp > end_ns):
+                continue
+            try:
+                yield decode_pointcloud2(msg, stamp)
+            except LogError as exc:
+                self._run_issues.warn("decode_error", f"{topic}: sweep at {stamp / 1e9:.3f} s: {exc.message}",
+                                      topic=topic, stamp_ns=stamp, skipped_frames=1)
+
+    def frames(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[SensorFrame]:
+        """Time-aligned SensorFrames, one per usable lidar sweep with stamp in [start_ns, end_ns]."""
+        from mapcheck.logs.framing import run_frames
+
+        self.roles.require("lidar", self.where)
+        self._need_pose()
+        self._run_issues = IssueLog()
+        yield from run_frames(self, start_ns, end_ns, decode=True)
+
+    def check(self) -> dict[str, int]:
+        """Run the timing and pose checks of ``frames`` without decoding clouds; counts of usable/skipped sweeps."""
+        from mapcheck.logs.framing import run_frames
+
+        self._run_issues = IssueLog()
+        if self.roles.topic("lidar") is None:
+            n = sum(1 for _ in self.iter_poses()) if self.roles.topic("pose") else 0
+            return {"frames": 0, "skipped": 0, "poses": n}
+        if self.roles.topic("pose") is None:
+            return {"frames": 0, "skipped": self.counts.get(str(self.roles.topic("lidar")), 0), "poses": 0}
+        n = sum(1 for _ in run_frames(self, None, None, decode=False))
+        return {"frames": n, "skipped": self._run_issues.skipped_frames, "poses": -1}
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready facts: files, topics (type, count, rate), duration, roles chosen and issues."""
+        dur = self.duration_s
+        return {
+            "files": [{"path": str(s.path), "format": s.fmt, "salvaged": s.salvaged} for s in self.sources],
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "duration_s": dur,
+            "topics": {
+                t: {"type": self.types[t], "count": self.counts[t],
+                    "rate_hz": (self.counts[t] / dur) if dur > 0 else 0.0}
+                for t in sorted(self.types)
+            },
+            "roles": self.roles.to_dict(),
+            "pose_source": self.pose_kind,
+            "issues": [i.to_dict() for i in self.issues],
+            "issue_counts": {**self._open_issues.summary()["counts"], **self._run_issues.summary()["counts"]},
+        }
+
+    # ---- helpers used by framing ---------------------------------------------------------------------------
+    def decode_tracks(self, msg: Any, msgtype: str, log_ns: int) -> TrackedObjects:
+        """A tracks message -> TrackedObjects."""
+        if msgtype == AUTOWARE_TRACKS:
+            return adapters.tracks_autoware(msg, log_ns)
+        return adapters.tracks_mapcheck(msg, log_ns)
+
+    def decode_ground(self, msg: Any, name: str, log_ns: int) -> GroundLayer:
+        """A ground-layer message -> GroundLayer."""
+        return adapters.ground_layer(msg, name, log_ns)
+
+    @property
+    def gnss_is_pose(self) -> bool:
+        """True when poses come from NavSatFix."""
+        return self.roles.choices["pose"].msgtype == NAVSATFIX
+
+
+def open_log(paths: str | Path | Sequence[str | Path], config: Config | None = None,
+             map_frame: MapFrame | None = None) -> LogReplay:
+    """Open one log file/folder or the files of a split log for replay."""
+    if isinstance(paths, str | Path):
+        paths = [paths]
+    return LogReplay(list(paths), config, map_frame)
