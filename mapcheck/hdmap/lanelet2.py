@@ -60,11 +60,16 @@ def _build_lanelets(osm: OsmData, xy_of: dict[int, FloatArray], problems: list[M
             )
             continue
         lxy, rxy = xy_of[left[0]], xy_of[right[0]]
-        # Lanelet2 may use an inverted bound; orient both along the lanelet (the left bound's direction).
+        # Lanelet2 may use inverted bounds (a centre line shared by opposite lanes): orient both bounds alike,
+        # then along the driving direction, which is the one that has the left bound on the left.
         if np.linalg.norm(lxy[0] - rxy[0]) + np.linalg.norm(lxy[-1] - rxy[-1]) > np.linalg.norm(
             lxy[0] - rxy[-1]
         ) + np.linalg.norm(lxy[-1] - rxy[0]):
             rxy = rxy[::-1]
+        d = 0.5 * (lxy[-1] + rxy[-1]) - 0.5 * (lxy[0] + rxy[0])
+        side = lxy.mean(axis=0) - rxy.mean(axis=0)
+        if d[0] * side[1] - d[1] * side[0] < 0:
+            lxy, rxy = lxy[::-1], rxy[::-1]
         for r in regs:
             if r not in osm.relations:
                 problems.append(

@@ -56,3 +56,13 @@ def test_fzi_export_is_wgs84_near_karlsruhe(realdata: Path, tmp_path: Path) -> N
     coords = np.array([c for f in doc["features"] for c in f["geometry"]["coordinates"]])
     assert len(doc["features"]) == 28
     assert np.all(np.abs(coords[:, 0] - 8.42) < 0.05) and np.all(np.abs(coords[:, 1] - 49.0) < 0.05)
+
+
+def test_fzi_lanelets_have_left_bound_on_the_left(realdata: Path) -> None:
+    m = load_map(realdata / "maps" / "fzi_mapping_example.osm")
+    wrong = 0
+    for lt in m.lanelets.values():
+        d = lt.centerline_m[-1] - lt.centerline_m[0]
+        side = lt.left_m.mean(axis=0) - lt.right_m.mean(axis=0)
+        wrong += int(d[0] * side[1] - d[1] * side[0] < 0)
+    assert wrong == 0

@@ -1,0 +1,494 @@
+"""A simulated drive: the ego's route planner, pose/GNSS/tracking sensor models, and the tick loop writing the log.
+
+The ego routes over lanelet successors towards controlled approaches (``passes`` times through one focus
+intersection, each time from the next approach, then on to the nearest unvisited controlled intersections) and
+is stepped with the traffic by the same rules (IDM, stop lines, lights), its acceleration clipped to
+``DriveConfig.accel_limit_mps2``. Every tick (``tick_hz``) writes the localized pose; lidar, tracks and GNSS come
+every ``tick_hz / 10`` ticks, camera layers every ``tick_hz / camera_hz``; all stamps are tick times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from mapcheck.errors import ConfigError, MapError
+from mapcheck.geo import SE3
+from mapcheck.hdmap.model import HDMap
+from mapcheck.logs.types import GnssFix, PoseSample, TrackedObjects
+from mapcheck.logs.writer import LogWriter
+from mapcheck.sim.camera import Camera, CameraConfig
+from mapcheck.sim.lidar import Lidar, LidarConfig, Obstacles, ground_height
+from mapcheck.sim.scene import Material, Scene
+from mapcheck.sim.traffic import LaneGraph, LanePath, TrafficSim, Vehicle
+from mapcheck.typing import FloatArray
+
+EGO_REAR_AXLE_M = 1.4  # base_link (rear axle) behind the ego's box centre
+STAMP0_NS = 1_700_000_000_000_000_000  # log time of the first tick (fixed, so logs are reproducible)
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Everything a drive depends on besides the world."""
+
+    duration_s: float = 60.0
+    seed: int = 0
+    passes: int = 1
+    beams: int = 32
+    fmt: str = "mcap"
+    tick_hz: int = 20
+    lidar_hz: int = 10
+    camera_hz: int = 5
+    v_max_mps: float = 15.0
+    accel_limit_mps2: float = 3.0
+    start_speed_mps: float = 8.0
+    n_vehicles: int = -1  # traffic around the ego; -1: from the world's demand (12 without a world)
+    n_pedestrians: int = -1  # -1: from the world's demand (8 without a world)
+    loc_noise_m: float = 0.05  # localization drift (std), smooth over loc_noise_tau_s
+    loc_noise_yaw_rad: float = 0.002
+    loc_noise_tau_s: float = 20.0
+    gnss_noise_m: float = 0.5
+    track_range_m: float = 60.0
+    track_miss: float = 0.05
+    track_id_switch: float = 0.005  # per detection
+    segment_gap_s: float = 1.0  # log time skipped when the lanes end and a new segment starts
+    lidar: LidarConfig | None = None
+    camera: CameraConfig | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 < self.duration_s <= 24 * 3600:
+            raise ConfigError(f"drive duration must be in (0, 86400] s, got {self.duration_s}")
+        if not 0.0 <= self.loc_noise_m <= 10.0:
+            raise ConfigError(f"localization noise must be 0..10 m, got {self.loc_noise_m}")
+        if self.passes < 1:
+            raise ConfigError(f"--passes must be >= 1, got {self.passes}")
+        if self.beams not in (32, 64, 128) and self.lidar is None:
+            raise ConfigError(f"--beams must be 32, 64 or 128, got {self.beams}")
+        for rate in (self.lidar_hz, self.camera_hz):
+            if rate <= 0 or self.tick_hz % rate:
+                raise ConfigError(f"sensor rate {rate} Hz must divide tick_hz {self.tick_hz}")
+
+    @property
+    def lidar_config(self) -> LidarConfig:
+        """The lidar model in use."""
+        return self.lidar or LidarConfig(beams=self.beams)
+
+
+@dataclass
+class DriveSummary:
+    """What a drive did: JSON-ready facts plus the true ego trace (t, x, y, yaw, v, a, segment) per tick."""
+
+    out: str
+    format: str
+    duration_s: float
+    distance_m: float
+    messages: dict[str, int]
+    stop_lines_passed: list[int]
+    crossings: list[tuple[float, int, str]]  # (t_s, stop line id, rule: sign | light) as the ego's front passed
+    full_stops: int
+    passes_done: int  # crossings of the focus intersection's stop lines
+    focus_intersection: str
+    segments: int  # drive segments (a new one starts after a 1 s gap where the lanes end)
+    ego_trace: FloatArray = field(repr=False, default_factory=lambda: np.zeros((0, 7)))
+
+    def to_json(self) -> dict[str, object]:
+        """Facts for ``--json`` (without the trace)."""
+        return {k: v for k, v in self.__dict__.items() if k != "ego_trace"}
+
+
+class RoutePlanner:
+    """Extends the ego's path: through the focus intersection ``passes`` times, then controlled ones nearby.
+
+    On an open map (lanelet chains that end) the route ends where it must, the drive stops there and a new
+    segment starts upstream of the next target: this is how passes from other approaches are reached when no
+    lane route links them. ``segments`` counts the starts.
+    """
+
+    def __init__(self, graph: LaneGraph, rng: np.random.Generator, passes: int) -> None:
+        if not graph.centerlines:
+            raise MapError("the map has no road lanelets to drive on", hint="pass a map with road lanelets")
+        self.graph = graph
+        self.rng = rng
+        self.approaches: dict[str, list[int]] = {}
+        for lid, c in sorted(graph.controls.items()):
+            self.approaches.setdefault(c.intersection_id, []).append(lid)
+        self.live = _reaching(graph, set(graph.controls))  # lanelets from which some stop line can be reached
+        self.focus = ""
+        self.plan: list[int] = []
+        if self.approaches:
+            names = sorted(self.approaches, key=lambda k: (-len(self.approaches[k]), k))
+            top = [n for n in names if len(self.approaches[n]) == len(self.approaches[names[0]])]
+            self.focus = top[int(rng.integers(len(top)))]
+            order = list(self.approaches[self.focus])
+            rng.shuffle(order)
+            self.plan = [order[i % len(order)] for i in range(passes)]
+        self.visited: set[str] = set()
+        self.segments = 0
+        self.focus_stop_lines = {graph.controls[lid].stop_line_id for lid in self.approaches.get(self.focus, [])}
+
+    def _pick(self, options: list[int] | tuple[int, ...]) -> int:
+        return options[int(self.rng.integers(len(options)))]
+
+    def start(self) -> LanePath:
+        """A new segment: a path starting 60-150 m upstream of the next target approach."""
+        self.segments += 1
+        if self.plan:
+            target: int | None = self.plan.pop(0)
+        else:
+            unvisited = [lid for iid, lids in self.approaches.items() if iid not in self.visited for lid in lids]
+            everyone = [lid for lids in self.approaches.values() for lid in lids]
+            pool = unvisited or everyone
+            target = self._pick(pool) if pool else None
+        lid = target if target is not None else self._pick(sorted(self.graph.centerlines))
+        chain = [lid]
+        run = self.graph.lengths[lid]
+        while run < 60.0 + 90.0 * float(self.rng.random()):
+            pred = [p for p in self.graph.predecessors.get(chain[-1], ()) if p not in chain]
+            if not pred:
+                break
+            chain.append(self._pick(pred))
+            run += self.graph.lengths[chain[-1]]
+        chain.reverse()
+        path = LanePath(self.graph, chain[0])
+        for c in chain[1:]:
+            path.extend(c)
+        self._through(path)
+        return path
+
+    def _through(self, path: LanePath) -> None:
+        """Mark a reached approach visited and continue one lanelet (towards more stop lines if possible)."""
+        ctrl = self.graph.controls.get(path.lanelets[-1])
+        if ctrl is not None:
+            self.visited.add(ctrl.intersection_id)
+        succ = self.graph.successors.get(path.lanelets[-1], ())
+        if not succ:
+            path.closed = True
+            return
+        live = [s for s in succ if s in self.live or s in self.graph.controls]
+        path.extend(self._pick(live or list(succ)))
+
+    def extend(self, path: LanePath) -> None:
+        """Append the route to the next target; close the path where no lane route goes on."""
+        if path.closed:
+            return
+        last = path.lanelets[-1]
+        route: list[int] | None = None
+        if self.plan:
+            route = self.graph.shortest_path(last, {self.plan[0]})
+            if route is None:  # the next pass needs a new segment: end this one a lanelet later
+                self._through(path)
+                path.closed = True
+                return
+            self.plan.pop(0)
+        elif self.approaches:
+            goals = {lid for iid, lids in self.approaches.items() if iid not in self.visited for lid in lids}
+            route = self.graph.shortest_path(last, goals) if goals else None
+            if route is None:
+                route = self.graph.shortest_path(last, {lid for lids in self.approaches.values() for lid in lids})
+        if route is None:
+            self._through(path)  # wander on
+            return
+        for lid in route[1:]:
+            path.extend(lid)
+        self._through(path)
+
+
+def _reaching(graph: LaneGraph, goals: set[int]) -> set[int]:
+    """Lanelets from which some goal is reachable in one or more steps."""
+    seen: set[int] = set()
+    stack = [p for g in goals for p in graph.predecessors.get(g, ())]
+    while stack:
+        u = stack.pop()
+        if u in seen:
+            continue
+        seen.add(u)
+        stack.extend(graph.predecessors.get(u, ()))
+    return seen
+
+
+class _OU:
+    """A smooth zero-mean random process (Ornstein-Uhlenbeck) with stationary std ``sigma``."""
+
+    def __init__(self, rng: np.random.Generator, sigma: FloatArray, tau_s: float, dt: float) -> None:
+        self.rng, self.sigma = rng, np.asarray(sigma, dtype=np.float64)
+        self.phi = math.exp(-dt / tau_s)
+        self.value = rng.normal(0.0, 1.0, self.sigma.shape) * self.sigma
+
+    def step(self) -> FloatArray:
+        self.value = self.phi * self.value + math.sqrt(1 - self.phi**2) * self.sigma * self.rng.normal(
+            0.0, 1.0, self.sigma.shape)
+        return self.value
+
+
+class Tracker:
+    """Tracked objects as a perception stack reports them.
+
+    Range-limited, lidar-visible (``min_points`` returns), with misses, noise and id switches (a new id after a
+    switch or after more than ``lost_after_s`` unseen).
+    """
+
+    def __init__(self, rng: np.random.Generator, range_m: float, miss: float, id_switch: float,
+                 lost_after_s: float = 1.0, min_points: int = 3) -> None:
+        self.rng, self.range_m, self.miss, self.id_switch = rng, range_m, miss, id_switch
+        self.lost_after_s, self.min_points = lost_after_s, min_points
+        self._ids: dict[int, tuple[int, float]] = {}  # agent -> (track id, last seen s)
+        self._next = 1
+
+    def observe(self, stamp_ns: int, t_s: float, ego_xy: FloatArray, agents: FloatArray, agent_ids: list[int],
+                labels: list[int], hits: FloatArray) -> TrackedObjects:
+        """``agents`` (N, 7) rows x, y, yaw, vx, vy, length, width; ``hits`` lidar returns per agent."""
+        n = len(agent_ids)
+        r = np.hypot(agents[:, 0] - ego_xy[0], agents[:, 1] - ego_xy[1]) if n else np.zeros(0)
+        u = self.rng.random(n)
+        det = (r <= self.range_m) & (hits >= self.min_points) & (u >= self.miss)
+        tid, keep = [], np.flatnonzero(det)
+        for i in keep:
+            aid = agent_ids[i]
+            prev = self._ids.get(aid)
+            if prev is None or t_s - prev[1] > self.lost_after_s or self.rng.random() < self.id_switch:
+                prev = (self._next, t_s)
+                self._next += 1
+            self._ids[aid] = (prev[0], t_s)
+            tid.append(prev[0])
+        a = agents[keep]
+        m = len(keep)
+        sig = 0.1 + 0.005 * r[keep]
+        return TrackedObjects(
+            stamp_ns=int(stamp_ns),
+            frame_id="map",
+            track_id=np.array(tid, np.int64),
+            label=np.array([labels[i] for i in keep], np.uint8),
+            xy_m=a[:, :2] + self.rng.normal(0.0, 1.0, (m, 2)) * sig[:, None],
+            yaw_rad=a[:, 2] + self.rng.normal(0.0, 0.05, m),
+            velocity_mps=a[:, 3:5] + self.rng.normal(0.0, 0.2, (m, 2)),
+            size_m=a[:, 5:7] * (1.0 + self.rng.normal(0.0, 0.05, (m, 2))),
+        )
+
+
+def _place(ego: Vehicle, path: LanePath, cfg: DriveConfig) -> None:
+    """Put the ego at the start of a new segment's path."""
+    ego.path, ego.s_m, ego.v_mps, ego.accel_mps2 = path, 3.0 + EGO_REAR_AXLE_M, _start_speed(path, cfg), 0.0
+    ego.next_stop, ego.released = _first_stop(path), False
+    ego.stopped_since_s = ego.ready_since_s = math.nan
+
+
+def _first_stop(path: LanePath) -> int:
+    """Index of the first stop line still ahead of a front bumper at the start (lines under it are skipped)."""
+    front = 3.0 + EGO_REAR_AXLE_M + 2.3
+    return sum(1 for s, _ in path.stops if s <= front + 0.5)
+
+
+def _start_speed(path: LanePath, cfg: DriveConfig) -> float:
+    """The configured start speed, or less where the first stop line is too close to halt comfortably."""
+    front = 3.0 + EGO_REAR_AXLE_M + 2.3
+    room = min([s - front - 1.1 for s, _ in path.stops if s > front] + [path.length_m - front - 1.0])
+    return float(min(cfg.start_speed_mps, math.sqrt(2 * 1.5 * max(room, 0.0))))
+
+
+def _ego_vehicle(path: LanePath, cfg: DriveConfig) -> Vehicle:
+    return Vehicle(0, path, 3.0 + EGO_REAR_AXLE_M, _start_speed(path, cfg), v_max_mps=cfg.v_max_mps, a_max=2.0,
+                   b_comf=2.0, b_max=cfg.accel_limit_mps2, headway_s=1.5, next_stop=_first_stop(path),
+                   rng_dwell_s=1.5)
+
+
+def _agent_rows(traffic: TrafficSim, t_s: float) -> tuple[FloatArray, list[int], list[int], FloatArray]:
+    """Tracker rows (x, y, yaw, vx, vy, length, width), ids, labels and heights of all traffic agents."""
+    rows: list[list[float]] = []
+    ids: list[int] = []
+    labels: list[int] = []
+    heights: list[float] = []
+    for v in traffic.vehicles:
+        x, y, yaw = v.path.pose_at(v.s_m)
+        rows.append([x, y, yaw, v.v_mps * math.cos(yaw), v.v_mps * math.sin(yaw), v.length_m, v.width_m])
+        ids.append(v.id)
+        labels.append(v.label)
+        heights.append(v.height_m)
+    for p in traffic.pedestrians:
+        x, y, yaw = p.pose()
+        vx, vy = p.velocity(t_s)
+        rows.append([x, y, yaw, vx, vy, 0.5, 0.6])
+        ids.append(p.id)
+        labels.append(5)
+        heights.append(1.75)
+    return np.array(rows, dtype=np.float64).reshape(-1, 7), ids, labels, np.array(heights)
+
+
+Bounds = tuple[float, float, float, float]
+
+
+class SceneWindow:
+    """The static scene around the ego.
+
+    One fixed Scene, or windows rasterized on demand by ``make(bounds)``: ``half_m`` around the ego, renewed when
+    the ego comes within ``renew_m`` of an edge that is not the world's.
+    """
+
+    def __init__(self, scene: Scene | Callable[[Bounds], Scene], world_bounds: Bounds | None = None,
+                 half_m: float = 260.0, renew_m: float = 140.0) -> None:
+        self._make = None if isinstance(scene, Scene) else scene
+        self._world = world_bounds
+        self.half_m, self.renew_m = half_m, renew_m
+        self._bounds: Bounds | None = None
+        self.scene: Scene | None = scene if isinstance(scene, Scene) else None
+        self.obstacles = Obstacles(self.scene.boxes, self.scene.cylinders) if self.scene is not None else None
+        self.renewals = 0
+
+    def at(self, xy: FloatArray) -> tuple[Scene, Obstacles]:
+        """The scene (and its obstacle index) valid around ``xy``."""
+        if self._make is not None and self._stale(xy):
+            h = self.half_m
+            nb = (float(xy[0]) - h, float(xy[1]) - h, float(xy[0]) + h, float(xy[1]) + h)
+            if self._world is not None:
+                w = self._padded()
+                nb = (max(nb[0], w[0]), max(nb[1], w[1]), min(nb[2], w[2]), min(nb[3], w[3]))
+            self.scene = self._make(nb)
+            self.obstacles = Obstacles(self.scene.boxes, self.scene.cylinders)
+            self._bounds = nb
+            self.renewals += 1
+        assert self.scene is not None and self.obstacles is not None
+        return self.scene, self.obstacles
+
+    def _padded(self) -> Bounds:
+        assert self._world is not None
+        w = self._world
+        return (w[0] - 50.0, w[1] - 50.0, w[2] + 50.0, w[3] + 50.0)
+
+    def _stale(self, xy: FloatArray) -> bool:
+        b = self._bounds
+        if b is None:
+            return True
+        w = self._padded() if self._world is not None else (math.nan,) * 4
+        # distance to each window edge that is not also the world's edge
+        d = [xy[0] - b[0] if b[0] != w[0] else math.inf, b[2] - xy[0] if b[2] != w[2] else math.inf,
+             xy[1] - b[1] if b[1] != w[1] else math.inf, b[3] - xy[1] if b[3] != w[3] else math.inf]
+        return min(d) < self.renew_m
+
+
+def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConfig,
+          pedestrian_paths: list[FloatArray] | None = None,
+          progress: Callable[[float], None] | None = None) -> DriveSummary:
+    """Simulate a drive through ``scene`` on the lanes of ``hdmap`` and write the log to ``out``."""
+    cfg = config
+    window = scene if isinstance(scene, SceneWindow) else SceneWindow(scene)
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(6)]
+    graph = LaneGraph.from_map(hdmap, cfg.seed)
+    planner = RoutePlanner(graph, rngs[0], cfg.passes)
+    traffic = TrafficSim(graph, rngs[1], pedestrian_paths, cfg.n_vehicles if cfg.n_vehicles >= 0 else 12,
+                         cfg.n_pedestrians if cfg.n_pedestrians >= 0 else 8)
+    ego = _ego_vehicle(planner.start(), cfg)
+    traffic.ego = ego
+    x0, y0, _ = ego.path.pose_at(ego.s_m)
+    traffic.populate(np.array([x0, y0]), initial=True)
+    lidar, camera = Lidar(cfg.lidar_config), Camera(cfg.camera)
+    dt = 1.0 / cfg.tick_hz
+    loc = _OU(rngs[2], np.array([cfg.loc_noise_m, cfg.loc_noise_m, cfg.loc_noise_yaw_rad]), cfg.loc_noise_tau_s, dt)
+    gnss_bias = _OU(rngs[3], np.array([0.6, 0.6]) * cfg.gnss_noise_m, 30.0, 1.0 / cfg.lidar_hz)
+    tracker = Tracker(rngs[4], cfg.track_range_m, cfg.track_miss, cfg.track_id_switch)
+    sensor_rng = rngs[5]
+    georef = hdmap.frame.georeferenced
+    n_ticks = int(round(cfg.duration_s * cfg.tick_hz))
+    lidar_every, cam_every = cfg.tick_hz // cfg.lidar_hz, cfg.tick_hz // cfg.camera_hz
+    trace = np.zeros((n_ticks + 1, 7))
+    gap_ns = 0  # log time skipped between segments
+    at_end_since = math.nan
+    passed: list[int] = []
+    crossings: list[tuple[float, int, str]] = []
+    full_stops = 0
+    was_stopped = False
+    with LogWriter(out, cfg.fmt) as w:
+        w.write_static_tf(STAMP0_NS, "base_link", "lidar", lidar.config.base_T_sensor)
+        w.write_static_tf(STAMP0_NS, "base_link", "camera", camera.config.base_T_sensor)
+        for k in range(n_ticks + 1):
+            t = k * dt
+            if ego.path.closed and ego.v_mps < 0.05 and ego.path.length_m - ego.front_s_m < 3.0:
+                at_end_since = t if math.isnan(at_end_since) else at_end_since
+                if t - at_end_since >= 1.0:  # the segment is over: the next starts elsewhere after a gap
+                    _place(ego, planner.start(), cfg)
+                    gap_ns += int(round(cfg.segment_gap_s * 1e9))
+                    at_end_since = math.nan
+            stamp = STAMP0_NS + gap_ns + int(round(t * 1e9))
+            while ego.path.length_m - ego.s_m < 200.0 and not ego.path.closed:
+                planner.extend(ego.path)
+            if k:
+                n_before = ego.next_stop
+                traffic.step(t, dt)
+                for i in range(n_before, ego.next_stop):
+                    ctrl = ego.path.stops[i][1]
+                    passed.append(ctrl.stop_line_id)
+                    crossings.append((t, ctrl.stop_line_id, ctrl.kind))
+            bx, by, byaw = ego.path.pose_at(ego.s_m - EGO_REAR_AXLE_M)
+            scene_now, static = window.at(np.array([bx, by]))
+            bz = float(ground_height(scene_now, np.array([[bx, by]]))[0][0])
+            trace[k] = (t, bx, by, byaw, ego.v_mps, ego.accel_mps2 if k else 0.0, planner.segments)
+            stopped = ego.v_mps < 0.05
+            full_stops += int(stopped and not was_stopped)
+            was_stopped = stopped
+            map_T_base = _se3(bx, by, bz, byaw)
+            e = loc.step()
+            vel = np.array([ego.v_mps * math.cos(byaw), ego.v_mps * math.sin(byaw), 0.0])
+            w.write_pose(PoseSample(stamp, _se3(bx + e[0], by + e[1], bz, byaw + e[2]), "odometry", vel))
+            if k % lidar_every:
+                continue
+            rows, ids, labels, heights = _agent_rows(traffic, t)
+            dyn = _boxes(scene_now, rows, heights, labels)
+            res = lidar.cast(scene_now, static, map_T_base.compose(lidar.config.base_T_sensor), sensor_rng, stamp, dyn)
+            w.write_lidar(res.sweep)
+            w.write_tracks(tracker.observe(stamp, t, np.array([bx, by]), rows, ids, labels,
+                                           res.dynamic_hits.astype(np.float64)))
+            if georef:
+                b = gnss_bias.step()
+                xy = np.array([[bx + b[0], by + b[1]]]) + sensor_rng.normal(0.0, 0.8 * cfg.gnss_noise_m, (1, 2))
+                lon, lat = hdmap.frame.to_wgs84(xy)[0]
+                w.write_gnss(GnssFix(stamp, float(lat), float(lon), bz + float(sensor_rng.normal(0, 1.0)), 0,
+                                     cfg.gnss_noise_m))
+            if k % cam_every == 0:
+                for layer in camera.observe(scene_now, static, map_T_base, sensor_rng, stamp, dyn):
+                    w.write_ground(layer)
+            if progress is not None:
+                progress(t)
+        counts = dict(w.counts)
+    same = np.diff(trace[:, 6]) == 0
+    dist = float(np.sum(np.hypot(np.diff(trace[:, 1]), np.diff(trace[:, 2]))[same]))
+    focus_passes = sum(1 for _, sl, _ in crossings if sl in planner.focus_stop_lines)
+    return DriveSummary(str(out), cfg.fmt, cfg.duration_s, dist, counts, passed, crossings, full_stops,
+                        focus_passes, planner.focus, planner.segments, trace)
+
+
+def _se3(x: float, y: float, z: float, yaw: float) -> SE3:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return SE3(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.array([x, y, z]))
+
+
+def _boxes(scene: Scene, rows: FloatArray, heights: FloatArray, labels: list[int]) -> FloatArray:
+    """Scene box rows (cx, cy, yaw, length, width, z_min, z_max, material) of the traffic agents."""
+    if len(rows) == 0:
+        return np.zeros((0, 8))
+    z = ground_height(scene, rows[:, :2])[0]
+    mat = np.where(np.array(labels) == 5, int(Material.PEDESTRIAN), int(Material.VEHICLE))
+    return np.column_stack([rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 5], rows[:, 6], z, z + heights, mat])
+
+
+def simulate_drive(world_dir: str | Path, out: str | Path, config: DriveConfig,
+                   progress: Callable[[float], None] | None = None) -> DriveSummary:
+    """Drive through a world made by ``mapcheck simulate world`` (DIR/world.json + DIR/map.osm)."""
+    from mapcheck.hdmap import load_map
+    from mapcheck.sim.world import load_world
+
+    d = Path(world_dir)
+    world = load_world(d)
+    map_path = d / "map.osm" if d.is_dir() else d.parent / "map.osm"
+    hdmap = load_map(map_path)
+    area_km2 = max((world.bounds_m[2] - world.bounds_m[0]) * (world.bounds_m[3] - world.bounds_m[1]) / 1e6, 1e-3)
+    local_km2 = math.pi * 0.16**2  # traffic lives within ~160 m of the ego
+    demand = world.traffic_demand
+    n_veh = int(np.clip(round(demand.vehicles / area_km2 * local_km2), 4, 30))
+    n_ped = int(np.clip(round(demand.pedestrians / area_km2 * local_km2), 0, 20))
+    cfg = replace(config, n_vehicles=n_veh if config.n_vehicles < 0 else config.n_vehicles,
+                  n_pedestrians=n_ped if config.n_pedestrians < 0 else config.n_pedestrians)
+    window = SceneWindow(lambda b: world.scene(0.1, b), world.bounds_m)
+    paths = [np.asarray(c.xy_m, dtype=np.float64) for c in world.crosswalk_paths]
+    return drive(hdmap, window, Path(out), cfg, paths, progress)

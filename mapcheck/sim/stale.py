@@ -1,0 +1,225 @@
+"""Stale maps: the old map a map team would still hold, with the ground truth of every change.
+
+Operates on the OSM XML directly (DTD/entity declarations refused before parsing, so nothing expands) and keeps
+the map a valid Lanelet2 map: moved lines get fresh nodes (a stop line's nodes may be shared), deleted lines take
+their regulatory element along when it has no other ``ref_line`` (and the element's sign/light way), added lines
+come with a new ``traffic_sign`` element that the approach lanelets reference. Node lat/lon come from the map
+frame the reader chose; ``local_x``/``local_y`` tags are shifted with the node where present.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapcheck.config import Config
+from mapcheck.hdmap import HDMap, load_map
+from mapcheck.io import write_bytes_atomic, write_text_atomic
+from mapcheck.sim.osm_edit import OsmEditor, parse_osm_tree
+from mapcheck.sim.osm_writer import projector_yaml
+from mapcheck.sim.stale_added import Approach, added_candidates, oriented_bounds
+from mapcheck.typing import FloatArray
+
+TRUTH_FORMAT = "mapcheck-stale-truth"
+
+
+def _geom(hd: HDMap, xy: FloatArray) -> dict[str, Any]:
+    out: dict[str, Any] = {"xy_m": np.round(xy, 4).tolist()}
+    out["lonlat"] = np.round(hd.frame.to_wgs84(xy), 10).tolist() if hd.frame.crs is not None else None
+    return out
+
+
+def _heading(hd: HDMap, sid: int) -> float:
+    """Driving direction at a stop line: its lanelets' exit direction (geometric orientation), else its normal."""
+    sl = hd.stop_lines[sid]
+    heads = []
+    for lid in sl.lanelet_ids or sl.referencing_lanelet_ids:
+        if lid in hd.lanelets and hd.lanelets[lid].is_road:
+            left, right = oriented_bounds(hd.lanelets[lid])
+            c = 0.5 * (left[-1] + right[-1]) - 0.5 * (left[0] + right[0])
+            heads.append(math.atan2(float(c[1]), float(c[0])))
+    if heads:
+        return math.atan2(sum(math.sin(h) for h in heads), sum(math.cos(h) for h in heads))
+    d = sl.xy_m[-1] - sl.xy_m[0]
+    return math.atan2(float(d[1]), float(d[0])) + math.pi / 2
+
+
+def _move(osm: OsmEditor, hd: HDMap, sid: int, rng: np.random.Generator) -> dict[str, Any]:
+    sl = hd.stop_lines[sid]
+    offset = float(rng.uniform(0.5, 5.0)) * float(rng.choice([-1.0, 1.0]))
+    angle = float(rng.uniform(2.0, 10.0)) * float(rng.choice([-1.0, 1.0])) if rng.random() < 0.4 else 0.0
+    h = _heading(hd, sid)
+    mid = sl.midpoint_m
+    a = math.radians(angle)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    new_xy = (sl.xy_m - mid) @ rot.T + mid + offset * np.array([math.cos(h), math.sin(h)])
+    old_refs = osm.refs(sid)
+    way = osm.ways[sid]
+    for nd in way.findall("nd"):
+        way.remove(nd)
+    new_ids = [osm.add_node(p, old) for p, old in zip(new_xy, old_refs, strict=True)]
+    for k, n in enumerate(new_ids):
+        way.insert(k, ET.Element("nd", {"ref": str(n)}))
+    osm.drop_unused_nodes(set(old_refs))
+    return {
+        "change": "moved",
+        "expected_finding": "moved",
+        "stop_line_id": sid,
+        "intersection_id": sl.intersection_id,
+        "lanelet_ids": list(sl.lanelet_ids),
+        "offset_m": round(offset, 4),
+        "angle_deg": round(angle, 4),
+        "heading_rad": round(h, 6),
+        "true": _geom(hd, sl.xy_m),
+        "stale": _geom(hd, new_xy),
+    }
+
+
+def _delete(osm: OsmEditor, hd: HDMap, sid: int) -> dict[str, Any]:
+    sl = hd.stop_lines[sid]
+    refs = osm.refs(sid)
+    removed_regs = []
+    for rid in osm.relations_referencing("way", sid):
+        rel = osm.rels[rid]
+        for m in list(rel.findall("member")):
+            if m.get("type") == "way" and int(m.get("ref", "0")) == sid:
+                rel.remove(m)
+        is_reg = any(t.get("k") == "type" and t.get("v") == "regulatory_element" for t in rel.findall("tag"))
+        still_ref = any(m.get("role") == "ref_line" for m in rel.findall("member"))
+        if is_reg and not still_ref:
+            removed_regs.append(rid)
+    for rid in removed_regs:
+        refers = [
+            int(m.get("ref", "0"))
+            for m in osm.rels[rid].findall("member")
+            if m.get("type") == "way" and m.get("role") == "refers"
+        ]
+        for user in osm.relations_referencing("relation", rid):
+            for m in list(osm.rels[user].findall("member")):
+                if m.get("type") == "relation" and int(m.get("ref", "0")) == rid:
+                    osm.rels[user].remove(m)
+        osm.remove_relation(rid)
+        for wid in refers:
+            if wid in osm.ways and not osm.relations_referencing("way", wid):
+                nodes = set(osm.refs(wid))
+                osm.remove_way(wid)
+                osm.drop_unused_nodes(nodes)
+    osm.remove_way(sid)
+    osm.drop_unused_nodes(set(refs))
+    return {
+        "change": "deleted",
+        "expected_finding": "new",
+        "stop_line_id": sid,
+        "intersection_id": sl.intersection_id,
+        "lanelet_ids": list(sl.lanelet_ids),
+        "removed_regulatory_element_ids": removed_regs,
+        "true": _geom(hd, sl.xy_m),
+        "stale": None,
+    }
+
+
+def _add(osm: OsmEditor, hd: HDMap, group: list[Approach]) -> dict[str, Any]:
+    h = math.atan2(sum(math.sin(a.heading_rad) for a in group), sum(math.cos(a.heading_rad) for a in group))
+    across = np.array([math.sin(h), -math.cos(h)])  # pointing to the right of travel
+    pts = np.array([p for a in group for p in (a.left_end_m, a.right_end_m)])
+    proj = pts @ across
+    xy = np.array([pts[int(np.argmin(proj))], pts[int(np.argmax(proj))]])
+    lts = [hd.lanelets[a.lanelet_id] for a in group]
+    like = _near_node(osm, lts[0])
+    nodes = [osm.add_node(p, like) for p in xy]
+    way = osm.add_way(nodes, {"type": "stop_line"})
+    side = xy[1] + across * 1.5
+    fwd = np.array([math.cos(h), math.sin(h)])
+    sign_nodes = [osm.add_node(side - fwd * 0.3, like, 2.0), osm.add_node(side + fwd * 0.3, like, 2.0)]
+    sign = osm.add_way(sign_nodes, {"type": "traffic_sign", "subtype": "de206"})
+    reg = osm.add_relation(
+        [("way", sign, "refers"), ("way", way, "ref_line")], {"type": "regulatory_element", "subtype": "traffic_sign"}
+    )
+    ids = [a.lanelet_id for a in group]
+    for lid in ids:
+        ET.SubElement(osm.rels[lid], "member", {"type": "relation", "ref": str(reg), "role": "regulatory_element"})
+        # keep tags after members, as OSM writers do
+        rel = osm.rels[lid]
+        tags = rel.findall("tag")
+        for t in tags:
+            rel.remove(t)
+            rel.append(t)
+    return {
+        "change": "added",
+        "expected_finding": "missing",
+        "stop_line_id": way,
+        "regulatory_element_id": reg,
+        "lanelet_ids": sorted(ids),
+        "heading_rad": round(h, 6),
+        "true": None,
+        "stale": _geom(hd, xy),
+    }
+
+
+def _near_node(osm: OsmEditor, lt: Any) -> int | None:
+    if lt.left_id in osm.ways:
+        refs = osm.refs(lt.left_id)
+        return refs[-1] if refs else None
+    return None
+
+
+def make_stale_map(
+    map_path: str | Path,
+    out_path: str | Path,
+    truth_path: str | Path,
+    seed: int,
+    moved: int | None = None,
+    deleted: int | None = None,
+    added: int | None = None,
+    config: Config | None = None,
+) -> dict[str, Any]:
+    """Write STALE.osm (+ projector yaml beside it) and TRUTH.json; returns the truth document."""
+    src = Path(map_path)
+    hd = load_map(src, config, tolerant=True)
+    osm = OsmEditor(parse_osm_tree(src), hd)
+    rng = np.random.default_rng([seed, 31])
+    ids = sorted(sid for sid in hd.stop_lines if sid in osm.ways)
+    n = len(ids)
+    want = {
+        "moved": max(1, round(0.15 * n)) if moved is None else moved,
+        "deleted": max(1, round(0.1 * n)) if deleted is None else deleted,
+        "added": max(1, round(0.1 * max(n, 5))) if added is None else added,
+    }
+    order = [ids[i] for i in rng.permutation(n)] if n else []
+    n_moved = min(want["moved"], n)
+    n_deleted = min(want["deleted"], n - n_moved)
+    changes: list[dict[str, Any]] = []
+    for sid in sorted(order[:n_moved]):
+        changes.append(_move(osm, hd, sid, rng))
+    for sid in sorted(order[n_moved : n_moved + n_deleted]):
+        changes.append(_delete(osm, hd, sid))
+    groups = added_candidates(hd)
+    pick = [groups[i] for i in sorted(rng.permutation(len(groups))[: want["added"]].tolist())] if groups else []
+    for group in pick:
+        changes.append(_add(osm, hd, group))
+    touched = {c["stop_line_id"] for c in changes if c["change"] != "added"}
+    out = Path(out_path)
+    write_bytes_atomic(out, osm.to_bytes())
+    src_yaml = src.parent / "map_projector_info.yaml"
+    yaml_text = src_yaml.read_text(encoding="utf-8") if src_yaml.is_file() else projector_yaml(hd.frame)
+    write_text_atomic(out.parent / "map_projector_info.yaml", yaml_text)
+    counts = {k: sum(1 for c in changes if c["change"] == k) for k in ("moved", "deleted", "added")}
+    truth = {
+        "format": TRUTH_FORMAT,
+        "version": 1,
+        "seed": seed,
+        "source_map": str(src),
+        "stale_map": str(out),
+        "frame": hd.frame.describe(),
+        "requested": want,
+        "counts": {**counts, "unchanged": n - len(touched)},
+        "changes": changes,
+        "unchanged_stop_line_ids": [i for i in ids if i not in touched],
+    }
+    write_text_atomic(truth_path, json.dumps(truth, indent=1) + "\n")
+    return truth

@@ -1,0 +1,272 @@
+"""Road-network layouts for synthetic towns: grid, irregular and arterial (map frame, metres, x east, y north).
+
+A :class:`Network` is a graph of junctions and roads. Roads carry a dense centerline from junction ``a`` to
+junction ``b`` and their cross-section (lanes per direction, lane width, median, left-turn pockets, parking).
+Junctions on the world's edge are dead ends (``boundary``); interior junctions of degree >= 3 are intersections.
+Everything is drawn from one seeded generator, so a seed gives the same town.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapcheck.errors import InputError
+from mapcheck.typing import FloatArray
+
+STYLES = ("grid", "irregular", "arterial")
+LANE_W_M = 3.25
+
+
+@dataclass
+class Junction:
+    """A network node; ``control`` is traffic_light | traffic_sign | none (set by :func:`assign_control`)."""
+
+    id: int
+    xy_m: FloatArray
+    boundary: bool = False
+    control: str = "none"
+
+
+@dataclass
+class Road:
+    """A two-way road from junction ``a`` to ``b``; forward lanes drive a->b on the right (right-hand traffic)."""
+
+    id: int
+    a: int
+    b: int
+    centerline_m: FloatArray  # (K, 2) from a to b, dense (<= 4 m spacing)
+    n_fwd: int = 1
+    n_bwd: int = 1
+    lane_w_m: float = LANE_W_M
+    median_m: float = 0.0
+    pocket_fwd: bool = False  # left-turn pocket for forward traffic at b (needs median_m > 0)
+    pocket_bwd: bool = False  # left-turn pocket for backward traffic at a
+    parking_right: bool = False  # parking strip beside the outer forward lane
+    parking_left: bool = False  # parking strip beside the outer backward lane
+    kind: str = "local"  # local | arterial
+
+
+@dataclass
+class Network:
+    """Junctions and roads of a town inside [0, size_m]^2."""
+
+    size_m: float
+    style: str
+    junctions: dict[int, Junction] = field(default_factory=dict)
+    roads: list[Road] = field(default_factory=list)
+
+    def degree(self, jid: int) -> int:
+        """Number of roads at a junction."""
+        return sum((r.a == jid) + (r.b == jid) for r in self.roads)
+
+    def intersections(self) -> list[int]:
+        """Interior junctions with three or more roads, sorted."""
+        return sorted(j for j, jn in self.junctions.items() if not jn.boundary and self.degree(j) >= 3)
+
+
+def _lattice_lines(rng: np.random.Generator, size_m: float, lo: float, hi: float) -> FloatArray:
+    xs = [float(rng.uniform(-0.9 * hi, -0.2 * hi))]
+    while xs[-1] < size_m + 0.5 * hi:
+        xs.append(xs[-1] + float(rng.uniform(lo, hi)))
+    return np.array(xs)
+
+
+def _bezier(p0: FloatArray, p2: FloatArray, bow_m: float) -> FloatArray:
+    """Quadratic Bezier from p0 to p2 bowed sideways by bow_m at the middle, sampled every <= 3 m."""
+    d = p2 - p0
+    length = float(np.hypot(*d))
+    n = max(2, int(math.ceil(length / 3.0)) + 1)
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    normal = np.array([-d[1], d[0]]) / max(length, 1e-9)
+    p1 = 0.5 * (p0 + p2) + 2.0 * bow_m * normal
+    return np.asarray((1 - t) ** 2 * p0 + 2 * (1 - t) * t * p1 + t**2 * p2, dtype=np.float64)
+
+
+def _clip_to_box(p_in: FloatArray, p_out: FloatArray, size_m: float) -> FloatArray:
+    """Where the segment from an inside point to an outside point leaves [0, size]^2."""
+    d = p_out - p_in
+    ts = []
+    for k in range(2):
+        if d[k] > 0:
+            ts.append((size_m - p_in[k]) / d[k])
+        elif d[k] < 0:
+            ts.append(-p_in[k] / d[k])
+    t = min(ts)
+    q = p_in + t * d
+    return np.asarray(np.clip(q, 0.0, size_m), dtype=np.float64)
+
+
+def _arm_angles(net: Network, jid: int) -> list[tuple[float, Road]]:
+    """Directions (rad) of the roads leaving a junction, sorted by angle."""
+    out = []
+    for r in net.roads:
+        if r.a == jid:
+            d = r.centerline_m[min(3, len(r.centerline_m) - 1)] - r.centerline_m[0]
+            out.append((math.atan2(d[1], d[0]), r))
+        if r.b == jid:
+            d = r.centerline_m[max(-4, -len(r.centerline_m))] - r.centerline_m[-1]
+            out.append((math.atan2(d[1], d[0]), r))
+    out.sort(key=lambda t: t[0])
+    return out
+
+
+def min_arm_gap_deg(net: Network, jid: int) -> float:
+    """Smallest angle between neighbouring roads at a junction, in degrees."""
+    angs = [a for a, _ in _arm_angles(net, jid)]
+    if len(angs) < 2:
+        return 360.0
+    gaps = np.diff(np.array(angs + [angs[0] + 2 * math.pi]))
+    return float(np.degrees(gaps.min()))
+
+
+def _connected(net: Network, skip: Road | None = None) -> bool:
+    roads = [r for r in net.roads if r is not skip]
+    if not roads:
+        return True
+    adj: dict[int, set[int]] = {}
+    for r in roads:
+        adj.setdefault(r.a, set()).add(r.b)
+        adj.setdefault(r.b, set()).add(r.a)
+    start = next(iter(adj))
+    seen, stack = {start}, [start]
+    while stack:
+        for n in adj[stack.pop()]:
+            if n not in seen:
+                seen.add(n)
+                stack.append(n)
+    return len(seen) == len(adj)
+
+
+def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
+    """A town layout of ``style`` inside [0, size_m]^2, deterministic for ``seed``."""
+    if style not in STYLES:
+        raise InputError(f"unknown world style {style!r}", hint=f"choose one of: {', '.join(STYLES)}")
+    if not 120.0 <= size_m <= 5000.0:
+        raise InputError(f"world size {size_m} m out of range", hint="use --size between 120 and 5000 m")
+    rng = np.random.default_rng([seed, STYLES.index(style)])
+    lo, hi = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0)}[style]
+    if size_m < 400:
+        lo, hi = 0.75 * lo, 0.8 * hi
+    xs = _lattice_lines(rng, size_m, lo, hi)
+    ys = _lattice_lines(rng, size_m, lo, hi)
+    shear = (
+        math.radians(float(rng.uniform(12.0, 22.0)) * float(rng.choice([-1.0, 1.0]))) if style == "irregular" else 0.0
+    )
+    jitter = 9.0 if style == "irregular" else 0.0
+    nx, ny = len(xs), len(ys)
+    pts = np.zeros((nx, ny, 2))
+    for i in range(nx):
+        for j in range(ny):
+            pts[i, j] = (xs[i] + (ys[j] - 0.5 * size_m) * math.tan(shear), ys[j])
+    pts += rng.uniform(-jitter, jitter, size=pts.shape)
+    margin = 30.0
+    inside = np.all((pts >= margin) & (pts <= size_m - margin), axis=2)
+    net = Network(size_m=size_m, style=style)
+    jid_of: dict[tuple[int, int], int] = {}
+    for i in range(nx):
+        for j in range(ny):
+            if inside[i, j]:
+                jid_of[(i, j)] = len(net.junctions) + 1
+                net.junctions[jid_of[(i, j)]] = Junction(jid_of[(i, j)], pts[i, j].copy())
+    arterial_rows = {j for j in range(ny) if style == "arterial" and j % 3 == 1}
+    arterial_cols = {i for i in range(nx) if style == "arterial" and i % 4 == 2}
+    lanes_row = {j: int(rng.integers(2, 4)) for j in arterial_rows}
+    lanes_col = {i: int(rng.integers(2, 4)) for i in arterial_cols}
+    two_lane_rows = {j for j in range(ny) if style == "grid" and rng.random() < 0.2}
+    for i in range(nx):
+        for j in range(ny):
+            for di, dj in ((1, 0), (0, 1)):
+                i2, j2 = i + di, j + dj
+                if i2 >= nx or j2 >= ny or not (inside[i, j] or inside[i2, j2]):
+                    continue
+                p, q = pts[i, j], pts[i2, j2]
+                if inside[i, j] and inside[i2, j2]:
+                    a, b = jid_of[(i, j)], jid_of[(i2, j2)]
+                elif inside[i, j]:
+                    a = jid_of[(i, j)]
+                    q = _clip_to_box(p, q, size_m)
+                    b = len(net.junctions) + 1
+                    net.junctions[b] = Junction(b, q, boundary=True)
+                else:
+                    b = jid_of[(i2, j2)]
+                    p = _clip_to_box(q, p, size_m)
+                    a = len(net.junctions) + 1
+                    net.junctions[a] = Junction(a, p, boundary=True)
+                bow = 0.0
+                if style == "irregular" and inside[i, j] and inside[i2, j2] and rng.random() < 0.5:
+                    bow = float(rng.uniform(-0.1, 0.1)) * float(np.hypot(*(q - p)))
+                road = Road(len(net.roads) + 1, a, b, _bezier(p, q, bow))
+                horizontal = dj == 0
+                if horizontal and j in arterial_rows:
+                    road.n_fwd = road.n_bwd = lanes_row[j]
+                    road.kind = "arterial"
+                elif not horizontal and i in arterial_cols:
+                    road.n_fwd = road.n_bwd = lanes_col[i]
+                    road.kind = "arterial"
+                elif horizontal and j in two_lane_rows:
+                    road.n_fwd = road.n_bwd = 2
+                if road.kind == "arterial":
+                    road.median_m = LANE_W_M
+                if road.kind == "local" and rng.random() < 0.35:
+                    road.parking_right = bool(rng.random() < 0.7)
+                    road.parking_left = bool(rng.random() < 0.7)
+                net.roads.append(road)
+    if style == "irregular":
+        _make_irregular(net, rng)
+    for r in net.roads:
+        if r.median_m > 0:
+            r.pocket_fwd = not net.junctions[r.b].boundary and net.degree(r.b) >= 4
+            r.pocket_bwd = not net.junctions[r.a].boundary and net.degree(r.a) >= 4
+    assign_control(net, rng)
+    return net
+
+
+def _make_irregular(net: Network, rng: np.random.Generator) -> None:
+    """Drop roads to make T-junctions and straighten bows where neighbouring roads meet under 60 degrees."""
+    for road in list(net.roads):
+        ja, jb = net.junctions[road.a], net.junctions[road.b]
+        if ja.boundary or jb.boundary or rng.random() > 0.22:
+            continue
+        if net.degree(road.a) >= 4 and net.degree(road.b) >= 4 and _connected(net, skip=road):
+            net.roads.remove(road)
+    for jid in net.intersections():
+        if min_arm_gap_deg(net, jid) < 60.0:
+            for _, r in _arm_angles(net, jid):
+                pa, pb = net.junctions[r.a].xy_m, net.junctions[r.b].xy_m
+                r.centerline_m = _bezier(pa, pb, 0.0)
+    for jid in net.intersections():
+        if min_arm_gap_deg(net, jid) < 60.0:
+            arms = _arm_angles(net, jid)
+            for _, r in arms:
+                if net.degree(jid) > 3 and _connected(net, skip=r) and net.degree(r.a if r.b == jid else r.b) > 3:
+                    net.roads.remove(r)
+                    if min_arm_gap_deg(net, jid) >= 60.0:
+                        break
+    for i, r in enumerate(net.roads):
+        r.id = i + 1
+    used = {r.a for r in net.roads} | {r.b for r in net.roads}
+    for jid in list(net.junctions):
+        if jid not in used:
+            del net.junctions[jid]
+
+
+def assign_control(net: Network, rng: np.random.Generator) -> None:
+    """Traffic lights, all-way stop signs or no control per intersection; at least one uncontrolled."""
+    ids = net.intersections()
+    for jid in ids:
+        arterial = any(r.kind == "arterial" for _, r in _arm_angles(net, jid))
+        u = rng.random()
+        if arterial:
+            net.junctions[jid].control = "traffic_light" if u < 0.85 else "none"
+        else:
+            net.junctions[jid].control = "none" if u < 0.3 else ("traffic_sign" if u < 0.65 else "traffic_light")
+    if len(ids) >= 2:
+        if all(net.junctions[j].control != "none" for j in ids):
+            net.junctions[ids[int(rng.integers(len(ids)))]].control = "none"
+        if all(net.junctions[j].control == "none" for j in ids):
+            net.junctions[ids[int(rng.integers(len(ids)))]].control = "traffic_sign"
+    elif ids:
+        net.junctions[ids[0]].control = "traffic_sign"
