@@ -261,7 +261,9 @@ class Lidar:
         """Simulate one sweep (all rays at ``stamp_ns``; motion within the sweep is neglected)."""
         cfg = self.config
         o = map_T_sensor.translation
-        dirs = self.dirs_sensor @ map_T_sensor.rotation.T
+        d_s, rot = self.dirs_sensor, map_T_sensor.rotation
+        # elementwise rotation: a BLAS matmul here spawns threads that stall on a busy machine
+        dirs = d_s[:, :1] * rot[:, 0] + d_s[:, 1:2] * rot[:, 1] + d_s[:, 2:3] * rot[:, 2]
         n = int(dirs.shape[0])
         kind = np.full(n, -1, np.int64)
         t_best = np.full(n, np.inf)
@@ -329,17 +331,16 @@ class Lidar:
         ground_hit = kind == _GROUND
         refl = np.where(ground_hit, refl + (PAINT_REFLECTIVITY - refl) * paint, refl)
         cos_inc = np.clip(cos_inc, 0.0, 1.0)
-        snr = refl * (0.2 + 0.8 * cos_inc) / np.maximum(t_best / 50.0, 0.05) ** 2
-        p_keep = (1.0 - cfg.dropout) / (1.0 + (cfg.weak_signal / np.maximum(snr, 1e-12)) ** 3)
-        u = rng.random(n)
-        keep = (kind >= 0) & (t_best <= cfg.max_range_m) & (u < p_keep)
-        noise = rng.normal(0.0, cfg.range_noise_m, size=(n,))
-        gain = rng.normal(1.0, 0.05, size=(n,))
-        idx = np.flatnonzero(keep)
-        rng_m = t_best[idx] + noise[idx]
+        with np.errstate(invalid="ignore"):
+            snr = refl * (0.2 + 0.8 * cos_inc) / np.maximum(t_best / 50.0, 0.05) ** 2
+        cand = np.flatnonzero((kind >= 0) & (t_best <= cfg.max_range_m))
+        p_keep = (1.0 - cfg.dropout) / (1.0 + (cfg.weak_signal / np.maximum(snr[cand], 1e-12)) ** 3)
+        idx = cand[rng.random(cand.size) < p_keep]
+        rng_m = t_best[idx] + rng.normal(0.0, cfg.range_noise_m, size=(idx.size,))
+        gain = rng.normal(1.0, 0.05, size=(idx.size,))
         pts_sensor = self.dirs_sensor[idx] * rng_m[:, None]
         # intensity: reflectivity, incidence (Lambert-like with a floor) and a mild range falloff
-        inten = refl[idx] * (0.3 + 0.7 * cos_inc[idx]) * np.exp(-t_best[idx] / 250.0) * gain[idx]
+        inten = refl[idx] * (0.3 + 0.7 * cos_inc[idx]) * np.exp(-t_best[idx] / 250.0) * gain
         inten32 = np.clip(inten * cfg.intensity_scale, 0.0, cfg.intensity_scale).astype(np.float32)
         m_dyn = 0 if dynamic_boxes is None else len(dynamic_boxes)
         hits = np.zeros(m_dyn, np.int64)

@@ -15,6 +15,7 @@ import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
+from shapely import STRtree
 from shapely.geometry import LineString, Point
 
 from mapcheck.hdmap.model import HDMap
@@ -52,6 +53,7 @@ class LaneGraph:
     controls: dict[int, StopControl]
     internal: dict[str, frozenset[int]]  # intersection id -> its through lanelets (successors of approaches)
     light_offset_s: dict[str, float] = field(default_factory=dict)
+    conflicts: dict[int, frozenset[int]] = field(default_factory=dict)  # lanelets whose centrelines cross
 
     @classmethod
     def from_map(cls, hdmap: HDMap, seed: int = 0) -> LaneGraph:
@@ -98,7 +100,8 @@ class LaneGraph:
                 controls[c.lanelet_id] = StopControl(c.lanelet_id, c.stop_line_id, c.kind, c.s_local_m, iid, group)
             internal[iid] = frozenset(s for c in cs for s in succ.get(c.lanelet_id, ()))
             offsets[iid] = (zlib.crc32(f"{seed}:{iid}".encode()) % 1000) / 1000.0 * LIGHT_CYCLE_S
-        return cls(cl, lengths, succ, {k: tuple(v) for k, v in pred.items()}, controls, internal, offsets)
+        return cls(cl, lengths, succ, {k: tuple(v) for k, v in pred.items()}, controls, internal, offsets,
+                   _crossings(cl))
 
     def light_state(self, control: StopControl, t_s: float) -> str:
         """The light (green | yellow | red) of a light-controlled approach at sim time ``t_s``."""
@@ -129,6 +132,21 @@ class LaneGraph:
                     dist[v], prev[v] = nd, u
                     heapq.heappush(heap, (nd, v))
         return None
+
+
+def _crossings(centerlines: dict[int, FloatArray]) -> dict[int, frozenset[int]]:
+    """Pairs of lanelets whose centrelines cross (paths through a junction that conflict)."""
+    ids = sorted(centerlines)
+    if not ids:
+        return {}
+    lines = [LineString(centerlines[i]) for i in ids]
+    tree = STRtree(lines)
+    a, b = tree.query(lines, predicate="crosses")
+    out: dict[int, set[int]] = {}
+    for i, j in zip(a.tolist(), b.tolist(), strict=True):
+        if i != j:
+            out.setdefault(ids[i], set()).add(ids[j])
+    return {k: frozenset(v) for k, v in out.items()}
 
 
 def _heading_end(c: FloatArray) -> float:
@@ -335,6 +353,7 @@ class TrafficSim:
         self._starts = {lid: c[0] for lid, c in graph.centerlines.items()}
         self._lids = sorted(graph.centerlines)
         self._occ: dict[int, list[tuple[float, Vehicle]]] = {}
+        self._ped_xy = np.zeros((0, 2))
 
     # -- population -------------------------------------------------------------------------------------------
     def populate(self, center_xy: FloatArray, initial: bool = True) -> None:
@@ -406,6 +425,7 @@ class TrafficSim:
                 key = (v.ready_since_s, v.id)
                 if ctrl[1].intersection_id not in waiting or key < waiting[ctrl[1].intersection_id]:
                     waiting[ctrl[1].intersection_id] = key
+        self._ped_xy = np.array([p.pose()[:2] for p in self.pedestrians]).reshape(-1, 2)
         accel = [self._accel(v, t_s, busy, waiting) for v in self._all()]
         for v, a in zip(self._all(), accel, strict=True):
             a = min(max(a, -v.b_max), v.a_max)
@@ -445,10 +465,42 @@ class TrafficSim:
                 break
         return best, dv
 
+    def _conflict_accel(self, v: Vehicle) -> float:
+        """Wait before a lanelet that crosses one another vehicle is on (yielding inside junctions)."""
+        i = int(np.searchsorted(v.path.starts_m, v.front_s_m, side="right")) - 1
+        if i + 1 >= len(v.path.lanelets):
+            return math.inf
+        nxt = v.path.lanelets[i + 1]
+        crossing = self.graph.conflicts.get(nxt)
+        if not crossing or not any(o is not v for lid in crossing for _, o in self._occ.get(lid, ())):
+            return math.inf
+        d_entry = v.path.starts_m[i + 1] - v.front_s_m - 0.5
+        if d_entry < v.v_mps**2 / (2 * v.b_max):
+            return math.inf  # too close to stop: committed
+        return v.stop_accel(d_entry)
+
+    def _pedestrian_gap(self, v: Vehicle, horizon_m: float = 25.0, half_lane_m: float = 1.6) -> float:
+        """Gap to the nearest pedestrian in this vehicle's lane ahead (vehicles yield to walkers)."""
+        if not len(self._ped_xy):
+            return math.inf
+        x, y, yaw = v.path.pose_at(v.s_m)
+        rel = self._ped_xy - (x, y)
+        c, s = math.cos(yaw), math.sin(yaw)
+        along = rel[:, 0] * c + rel[:, 1] * s
+        lat = -rel[:, 0] * s + rel[:, 1] * c
+        hit = (along > 0) & (along < horizon_m) & (np.abs(lat) < half_lane_m)
+        if not hit.any():
+            return math.inf
+        return float(along[hit].min()) - 0.5 * v.length_m - 0.5
+
     def _accel(self, v: Vehicle, t_s: float, busy: set[str], waiting: dict[str, tuple[float, int]]) -> float:
         v0 = v.path.speed_limit(v.s_m, v.v_max_mps, v.b_comf)
         gap, dv = self._leader_gap(v)
         a = v.idm(v0, gap, dv)
+        gap_ped = self._pedestrian_gap(v)
+        if math.isfinite(gap_ped):
+            a = min(a, v.idm(v0, gap_ped, v.v_mps))
+        a = min(a, self._conflict_accel(v))
         if v.path.closed:
             a = min(a, v.stop_accel(v.path.length_m - v.front_s_m - 1.0))
         pending = self._pending(v)
