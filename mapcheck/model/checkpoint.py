@@ -1,0 +1,215 @@
+"""Checkpoints: weights in safetensors plus JSON metadata beside them; never pickle.
+
+A checkpoint ``NAME`` is two files: ``NAME.safetensors`` (the state dict; the metadata JSON is also embedded in
+its header under ``mapcheck``) and ``NAME.json`` (the same metadata, for people and tools). ``NAME`` may be given
+with either suffix or none. Metadata keys: ``format``, ``channels``, ``grid`` (GridSpec dict), ``in_channels``,
+``model`` (ModelConfig dict), ``heads``, ``targets``, ``data`` (summary), ``train`` (settings and epochs done),
+``source_revision`` (``git rev-parse HEAD`` or null), ``metrics`` (history, best validation F1 and
+``range_bins``, filled by evaluation later).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from mapcheck.errors import InputNotFoundError, ModelError
+from mapcheck.grid.spec import GridSpec
+from mapcheck.io import atomic_path, write_text_atomic
+from mapcheck.model.targets import TargetConfig
+from mapcheck.model.unet import ModelConfig, StopLineUNet
+
+FORMAT = "mapcheck.stopline/1"
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "stopline_default"
+
+
+def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
+    """(weights .safetensors, metadata .json) of a checkpoint name given with or without a suffix."""
+    p = Path(path)
+    stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
+    return stem.with_name(stem.name + ".safetensors"), stem.with_name(stem.name + ".json")
+
+
+def source_revision() -> str | None:
+    """``git rev-parse HEAD`` of the source tree, or None outside a git checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    rev = out.stdout.strip()
+    return rev if out.returncode == 0 and rev else None
+
+
+@dataclass
+class Checkpoint:
+    """A loaded network with what it was trained on."""
+
+    model: StopLineUNet
+    channels: tuple[str, ...]
+    spec: GridSpec
+    cfg: ModelConfig
+    targets: TargetConfig
+    meta: dict[str, Any]
+    path: Path
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: StopLineUNet,
+    *,
+    channels: Sequence[str],
+    spec: GridSpec,
+    targets: TargetConfig | None = None,
+    data: dict[str, Any] | None = None,
+    train: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Write weights then metadata, each atomically; returns both paths."""
+    if len(channels) != model.in_channels:
+        raise ModelError(f"{len(channels)} channel names for a network with {model.in_channels} inputs")
+    tcfg = targets or TargetConfig()
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "channels": list(channels),
+        "in_channels": model.in_channels,
+        "grid": spec.to_dict(),
+        "model": model.cfg.to_dict(),
+        "heads": list(model.cfg.heads),
+        "targets": {"d_thresh": tcfg.d_thresh, "dir_norm": tcfg.dir_norm},
+        "data": data or {},
+        "train": train or {},
+        "source_revision": source_revision(),
+        "metrics": {"range_bins": None, **(metrics or {})},
+    }
+    text = json.dumps(meta, indent=2, sort_keys=True)
+    w_path, m_path = checkpoint_paths(path)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    with atomic_path(w_path) as tmp:
+        save_file(tensors, str(tmp), metadata={"mapcheck": text})
+    write_text_atomic(m_path, text + "\n")
+    return w_path, m_path
+
+
+def _read_meta(w_path: Path, m_path: Path) -> dict[str, Any]:
+    try:
+        if m_path.is_file():
+            meta = json.loads(m_path.read_text(encoding="utf-8"))
+        else:
+            from safetensors import safe_open
+
+            with safe_open(str(w_path), framework="pt") as f:
+                meta = json.loads((f.metadata() or {})["mapcheck"])
+    except (OSError, ValueError, KeyError, SafetensorError) as exc:
+        raise ModelError(
+            f"checkpoint metadata unreadable ({exc})", where=str(m_path), hint="re-save the checkpoint"
+        ) from exc
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ModelError(
+            f"not a mapcheck stop-line checkpoint (format {meta.get('format') if isinstance(meta, dict) else None!r})",
+            where=str(m_path),
+            hint=f"expected format {FORMAT}",
+        )
+    return meta
+
+
+def channel_difference(expected: Sequence[str], got: Sequence[str]) -> str:
+    """A human summary of how two channel lists differ ('' when equal)."""
+    exp, have = list(expected), list(got)
+    if exp == have:
+        return ""
+    missing = [c for c in exp if c not in have]
+    extra = [c for c in have if c not in exp]
+    parts = []
+    if missing:
+        parts.append(f"missing {missing}")
+    if extra:
+        parts.append(f"unexpected {extra}")
+    if not parts:
+        parts.append(f"same names in another order: checkpoint {exp}, grid {have}")
+    return "; ".join(parts)
+
+
+def load_checkpoint(
+    path: str | Path,
+    *,
+    channels: Sequence[str] | None = None,
+    spec: GridSpec | None = None,
+    device: str | torch.device = "cpu",
+) -> Checkpoint:
+    """Load a checkpoint; refuse it (ModelError) when ``channels`` or ``spec`` differ from what it was trained on."""
+    w_path, m_path = checkpoint_paths(path)
+    if not w_path.is_file():
+        raise InputNotFoundError(
+            f"checkpoint not found: {w_path}", hint="train one with `mapcheck train DS --out CKPT`"
+        )
+    meta = _read_meta(w_path, m_path)
+    ck_channels = tuple(str(c) for c in meta["channels"])
+    ck_spec = GridSpec.from_dict(meta["grid"])
+    if channels is not None:
+        diff = channel_difference(ck_channels, channels)
+        if diff:
+            raise ModelError(
+                f"checkpoint channels do not match the grid: {diff}",
+                where=str(w_path),
+                hint="use a checkpoint trained on these channels or retrain with `mapcheck train`",
+            )
+    if spec is not None and spec != ck_spec:
+        a, b = ck_spec.to_dict(), spec.to_dict()
+        diff = ", ".join(f"{k} {a[k]} vs {b.get(k)}" for k in a if a[k] != b.get(k))
+        raise ModelError(
+            f"checkpoint grid differs from the grid asked for (checkpoint vs grid: {diff})",
+            where=str(w_path),
+            hint="use the [grid] settings the checkpoint was trained with",
+        )
+    cfg = ModelConfig.from_dict(meta["model"])
+    model = StopLineUNet(int(meta["in_channels"]), cfg)
+    try:
+        state = load_file(str(w_path), device="cpu")
+        model.load_state_dict(state, strict=True)
+    except (SafetensorError, OSError, RuntimeError) as exc:
+        raise ModelError(f"checkpoint weights unreadable or mismatched ({exc})", where=str(w_path)) from exc
+    model.to(device).eval()
+    tcfg = TargetConfig(**meta.get("targets", {}))
+    return Checkpoint(model, ck_channels, ck_spec, cfg, tcfg, meta, w_path)
+
+
+def default_checkpoint(path: str | Path | None = None) -> Path:
+    """The checkpoint to use: ``path`` if given, else the packaged default; a clear error if it is absent."""
+    if path is not None:
+        return Path(path)
+    w_path, _ = checkpoint_paths(DEFAULT_CHECKPOINT)
+    if not w_path.is_file():
+        raise ModelError(
+            "the default stop-line checkpoint is not installed",
+            where=str(w_path),
+            hint="train it with `mapcheck dataset LOG... --map MAP --out DS` then "
+            f"`mapcheck train DS --out {DEFAULT_CHECKPOINT}` (see docs/model.md), or pass --model CKPT",
+        )
+    return DEFAULT_CHECKPOINT
+
+
+def record_metrics(path: str | Path, metrics: dict[str, Any]) -> Path:
+    """Merge ``metrics`` (e.g. ``{"range_bins": [...]}`` from evaluation) into a checkpoint's JSON metadata.
+
+    The sidecar JSON is what loaders read first; the copy embedded in the weights file keeps the training metrics.
+    """
+    w_path, m_path = checkpoint_paths(path)
+    meta = _read_meta(w_path, m_path)
+    meta["metrics"] = {**meta.get("metrics", {}), **metrics}
+    write_text_atomic(m_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return m_path

@@ -1,0 +1,394 @@
+"""Training: Adam (lr 1e-4, weight decay 2e-4), batch 16, the joint loss, per-epoch validation F1, resumable.
+
+``train(dataset_dir, out_ckpt, cfg)`` writes ``out_ckpt`` (.safetensors + .json) with the weights of the epoch
+with the best validation pixel F1 (the last epoch without validation), and a resume file
+``<out_ckpt>.resume.safetensors`` (last weights, Adam state, epoch, history; safetensors, no pickle). A second
+call with more ``epochs`` continues from there. Everything random is seeded; on CPU a run is deterministic for
+a given thread count.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import tomllib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+from torch.utils.data import DataLoader
+
+from mapcheck.errors import ConfigError, InputNotFoundError, ModelError
+from mapcheck.io import atomic_path, write_text_atomic
+from mapcheck.model.augment import AugmentConfig
+from mapcheck.model.checkpoint import checkpoint_paths, save_checkpoint
+from mapcheck.model.dataset import SampleDataset, open_dataset, split_samples
+from mapcheck.model.loss import LossWeights, foreground_probability, joint_loss
+from mapcheck.model.targets import TargetConfig
+from mapcheck.model.unet import ModelConfig, StopLineUNet, check_input_size, model_config, parse_heads
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; a TOML file's ``[train]`` table sets any of them (``TrainConfig.load``)."""
+
+    model: str = "default"
+    heads: str = "S+E+D"
+    base_width: int = 0  # 0: from the named model config
+    depth: int = 0
+    norm: str = ""
+    channels: tuple[str, ...] = ()  # () = all dataset channels, in dataset order
+    epochs: int = 30
+    batch_size: int = 16
+    lr: float = 1e-4
+    weight_decay: float = 2e-4
+    crop_hw: tuple[int, int] = (160, 128)  # (0, 0) = full grid
+    split_by: str = "town"  # town | log | none
+    val_groups: tuple[str, ...] = ()
+    val_fraction: float = 0.2
+    d_thresh: int = 10
+    dir_norm: float = 10.0
+    lambda_dist: float = 0.5
+    lambda_dir: float = 0.5
+    rotate_prob: float = 2.0 / 3.0
+    max_rotate_deg: float = 15.0
+    channel_dropout_p: float = 0.1
+    max_steps_per_epoch: int = 0  # 0 = whole training split each epoch
+    threshold: float = 0.5
+    seed: int = 0
+    threads: int = 2
+    device: str = "cpu"
+    workers: int = 0  # DataLoader worker processes (0: load in the training process)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 0 or self.batch_size < 1 or self.threads < 1 or self.workers < 0:
+            raise ConfigError("train.epochs must be >= 0, train.batch_size and train.threads >= 1")
+        if not (self.lr > 0 and self.weight_decay >= 0):
+            raise ConfigError("train.lr must be > 0 and train.weight_decay >= 0")
+        if self.split_by not in ("town", "log", "none"):
+            raise ConfigError(f"train.split_by must be town, log or none, got {self.split_by!r}")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ConfigError(f"train.device must be cpu or cuda, got {self.device!r}")
+        parse_heads(self.heads)
+        object.__setattr__(self, "crop_hw", tuple(int(v) for v in self.crop_hw))
+        object.__setattr__(self, "channels", tuple(self.channels))
+        object.__setattr__(self, "val_groups", tuple(self.val_groups))
+
+    @classmethod
+    def load(cls, path: str | Path | None, **overrides: Any) -> TrainConfig:
+        """Defaults, overlaid with the ``[train]`` table of a TOML file, then with ``overrides`` (None skipped)."""
+        values: dict[str, Any] = {}
+        if path is not None:
+            p = Path(path)
+            if not p.is_file():
+                raise InputNotFoundError(f"train config not found: {p}", hint="check the --config path")
+            try:
+                values = dict(tomllib.loads(p.read_text(encoding="utf-8")).get("train", {}))
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"train config is not valid TOML ({exc})", where=str(p)) from exc
+            known = {f.name for f in fields(cls)}
+            bad = sorted(set(values) - known)
+            if bad:
+                raise ConfigError(
+                    f"unknown [train] keys {bad}", where=str(p), hint=f"known: {', '.join(sorted(known))}"
+                )
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"invalid train config ({exc})", where=str(path)) from exc
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    def model_cfg(self) -> ModelConfig:
+        """The ModelConfig: the named one with this config's heads and non-zero overrides."""
+        over: dict[str, Any] = {"heads": parse_heads(self.heads)}
+        if self.base_width:
+            over["base_width"] = self.base_width
+        if self.depth:
+            over["depth"] = self.depth
+        if self.norm:
+            over["norm"] = self.norm
+        return model_config(self.model, **over)
+
+
+def init_seg_bias(model: StopLineUNet, foreground_fraction: float, w: LossWeights) -> None:
+    """Start the segmentation head at the class-weighted stop-line prior instead of p = 0.5.
+
+    With pixel weights the loss is minimal, for a constant output, at p = w_fg f / (w_fg f + w_bg (1 - f)).
+    """
+    f = min(max(foreground_fraction, 1e-6), 1 - 1e-6)
+    p = w.w_foreground * f / (w.w_foreground * f + w.w_background * (1 - f))
+    logit = math.log(p / (1 - p))
+    head = model.heads["seg"]
+    bias = head.bias if isinstance(head, torch.nn.Conv2d) else None
+    if bias is None:
+        return
+    with torch.no_grad():
+        if bias.numel() == 1:
+            bias.fill_(logit)
+        else:
+            bias.copy_(torch.tensor([0.0, logit], dtype=bias.dtype))
+
+
+def resolve_device(name: str) -> torch.device:
+    """A torch device; asking for CUDA on a machine without one is a ModelError."""
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ModelError(f"device {name!r} requested but CUDA is not available", hint="use --device cpu")
+    return torch.device(name)
+
+
+def resume_path(out_ckpt: str | Path) -> Path:
+    """The side file holding last weights and optimizer state."""
+    w, _ = checkpoint_paths(out_ckpt)
+    return w.with_name(w.name.replace(".safetensors", ".resume.safetensors"))
+
+
+def _save_resume(path: Path, model: StopLineUNet, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    osd = opt.state_dict()
+    scalars: dict[str, Any] = {}
+    for pid, st in osd["state"].items():
+        for name, val in st.items():
+            if isinstance(val, torch.Tensor):
+                tensors[f"optim.{pid}.{name}"] = val.detach().cpu().contiguous()
+            else:
+                scalars[f"{pid}.{name}"] = val
+    meta = {**state, "param_groups": osd["param_groups"], "optim_scalars": scalars}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"mapcheck_resume": json.dumps(meta)})
+
+
+def _load_resume(path: Path, model: StopLineUNet, opt: torch.optim.Optimizer) -> dict[str, Any]:
+    with safe_open(str(path), framework="pt") as f:
+        meta: dict[str, Any] = json.loads((f.metadata() or {})["mapcheck_resume"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    state: dict[int, dict[str, Any]] = {}
+    for k, v in tensors.items():
+        if k.startswith("optim."):
+            _, pid, name = k.split(".", 2)
+            state.setdefault(int(pid), {})[name] = v
+    for k, val in meta.pop("optim_scalars").items():
+        pid, name = k.split(".", 1)
+        state.setdefault(int(pid), {})[name] = val
+    opt.load_state_dict({"state": state, "param_groups": meta.pop("param_groups")})
+    return meta
+
+
+def _batches(order: Sequence[int], batch_size: int) -> list[list[int]]:
+    return [list(order[i : i + batch_size]) for i in range(0, len(order), batch_size)]
+
+
+def _collate(
+    ds: SampleDataset, idx: Sequence[int], device: torch.device, channels_last: bool
+) -> dict[str, torch.Tensor]:
+    items = [ds[i] for i in idx]
+    out = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
+    if channels_last:
+        out["x"] = out["x"].contiguous(memory_format=torch.channels_last)
+    return out
+
+
+def _loader(
+    ds: SampleDataset, batches: list[list[int]], workers: int, device: torch.device, channels_last: bool
+) -> Iterator[dict[str, torch.Tensor]]:
+    """Batches in order; with ``workers`` > 0 loaded by a torch DataLoader in worker processes (same samples)."""
+    if workers <= 0:
+        for idx in batches:
+            yield _collate(ds, idx, device, channels_last)
+        return
+    loader = DataLoader(ds, batch_sampler=batches, num_workers=workers, prefetch_factor=2)
+    for b in loader:
+        out = {k: v.to(device) for k, v in b.items()}
+        if channels_last:
+            out["x"] = out["x"].contiguous(memory_format=torch.channels_last)
+        yield out
+
+
+@torch.inference_mode()
+def pixel_scores(
+    model: StopLineUNet, ds: SampleDataset, batch_size: int, threshold: float, device: torch.device, channels_last: bool
+) -> dict[str, float]:
+    """Pixel precision, recall and F1 of the segmentation head over a dataset (full grids, no augmentation)."""
+    was_training = model.training
+    model.eval()
+    tp = fp = fn = 0
+    for idx in _batches(range(len(ds)), batch_size):
+        b = _collate(ds, idx, device, channels_last)
+        pred = foreground_probability(model(b["x"], heads=("seg",))["seg"]) >= threshold
+        gt = b["mask"] > 0
+        tp += int((pred & gt).sum())
+        fp += int((pred & ~gt).sum())
+        fn += int((~pred & gt).sum())
+    model.train(was_training)
+    p = tp / (tp + fp) if tp + fp else 0.0
+    r = tp / (tp + fn) if tp + fn else 0.0
+    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0}
+
+
+def train(
+    dataset_dir: str | Path,
+    out_ckpt: str | Path,
+    cfg: TrainConfig | None = None,
+    *,
+    resume: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Train a network on a dataset folder and write the checkpoint; returns the metrics (also in its JSON)."""
+    c = cfg or TrainConfig()
+    say = log or (lambda _msg: None)
+    device = resolve_device(c.device)
+    torch.set_num_threads(c.threads)
+    torch.manual_seed(c.seed)
+    channels_last = device.type == "cpu"
+    manifest = open_dataset(dataset_dir)
+    if not manifest.samples:
+        raise ModelError("the dataset has no samples", where=str(dataset_dir))
+    if c.split_by == "none":
+        train_idx, val_idx = list(range(len(manifest.samples))), list[int]()
+    else:
+        train_idx, val_idx = split_samples(
+            manifest, c.split_by, val=c.val_groups or None, val_fraction=c.val_fraction, seed=c.seed
+        )
+    channels = c.channels or manifest.channels
+    mcfg = c.model_cfg()
+    spec = manifest.spec
+    check_input_size(spec.height, spec.width, mcfg.multiple)
+    crop = None if c.crop_hw in ((0, 0), (spec.height, spec.width)) else c.crop_hw
+    if crop is not None:
+        check_input_size(crop[0], crop[1], mcfg.multiple)
+    tcfg = TargetConfig(c.d_thresh, c.dir_norm)
+    groups_info = manifest.info.get("channel_groups")
+    groups = tuple(tuple(v) for v in groups_info.values()) if isinstance(groups_info, dict) else None
+    aug = AugmentConfig(c.rotate_prob, c.max_rotate_deg, c.channel_dropout_p, groups)
+    train_ds = SampleDataset(
+        manifest, train_idx, targets=tcfg, augment=aug, crop_hw=crop, channels=channels, seed=c.seed
+    )
+    val_ds = SampleDataset(manifest, val_idx, targets=tcfg, channels=channels, seed=c.seed)
+    weights = LossWeights.from_fraction(manifest.foreground_fraction(train_idx), c.lambda_dist, c.lambda_dir)
+    model = StopLineUNet(len(channels), mcfg).to(device)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    init_seg_bias(model, manifest.foreground_fraction(train_idx), weights)
+    opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+    rpath = resume_path(out_ckpt)
+    state: dict[str, Any] = {"epoch": 0, "history": [], "best_f1": -1.0, "best_epoch": 0}
+    identity = {"model": mcfg.to_dict(), "channels": list(channels), "train_idx": len(train_idx), "seed": c.seed}
+    if resume and rpath.is_file():
+        with safe_open(str(rpath), framework="pt") as f:
+            stored = json.loads((f.metadata() or {}).get("mapcheck_resume", "{}")).get("identity")
+        if stored != identity:
+            raise ModelError(
+                "the resume file belongs to another model, channel set, split or seed",
+                where=str(rpath),
+                hint="delete it to start afresh or use the settings it was made with",
+            )
+        state = _load_resume(rpath, model, opt)
+        say(f"resuming after epoch {state['epoch']}")
+    data_summary = {
+        "dataset": str(dataset_dir),
+        "train": manifest.summary(train_idx),
+        "val": manifest.summary(val_idx),
+        "split_by": c.split_by,
+        "class_weights": [weights.w_background, weights.w_foreground],
+    }
+    t_start = time.perf_counter()
+    for epoch in range(state["epoch"] + 1, c.epochs + 1):
+        t0 = time.perf_counter()
+        train_ds.set_epoch(epoch)
+        order = list(np.random.default_rng([c.seed, epoch]).permutation(len(train_ds)))
+        batches = _batches(order, c.batch_size)
+        if c.max_steps_per_epoch:
+            batches = batches[: c.max_steps_per_epoch]
+        model.train()
+        sums: dict[str, float] = {}
+        for b in _loader(train_ds, batches, c.workers, device, channels_last):
+            out = model(b["x"])
+            loss, parts = joint_loss(out, b, weights)
+            if not math.isfinite(parts["total"]):
+                raise ModelError(f"training diverged at epoch {epoch} (loss {parts['total']})", hint="lower train.lr")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()  # type: ignore[no-untyped-call]
+            opt.step()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+        rec: dict[str, Any] = {
+            "epoch": epoch,
+            "steps": len(batches),
+            **{f"loss_{k}": v / max(1, len(batches)) for k, v in sums.items()},
+        }
+        if len(val_ds):
+            scores = pixel_scores(model, val_ds, c.batch_size, c.threshold, device, channels_last)
+            rec.update({f"val_{k}": v for k, v in scores.items()})
+        rec["seconds"] = time.perf_counter() - t0
+        state["history"].append(rec)
+        state["epoch"] = epoch
+        f1 = rec.get("val_f1", -1.0)
+        improved = not len(val_ds) or f1 > state["best_f1"]
+        if improved:
+            state["best_f1"], state["best_epoch"] = f1, epoch
+        say(
+            f"epoch {epoch}/{c.epochs} loss {rec.get('loss_total', float('nan')):.4f}"
+            + "".join(f" {k} {rec[f'loss_{k}']:.4f}" for k in ("seg", "dist", "dir") if f"loss_{k}" in rec)
+            + (f" val_f1 {f1:.3f} p {rec['val_precision']:.3f} r {rec['val_recall']:.3f}" if len(val_ds) else "")
+            + f" ({rec['seconds']:.1f} s)"
+        )
+        metrics = _metrics(state, len(val_ds) > 0)
+        if improved:
+            save_checkpoint(
+                out_ckpt,
+                model,
+                channels=channels,
+                spec=spec,
+                targets=tcfg,
+                data=data_summary,
+                train={**c.to_dict(), "epochs_done": epoch},
+                metrics=metrics,
+            )
+        _save_resume(rpath, model, opt, {**state, "identity": identity})
+    metrics = _metrics(state, len(val_ds) > 0)
+    w_path, m_path = checkpoint_paths(out_ckpt)
+    if not w_path.is_file():
+        save_checkpoint(
+            out_ckpt,
+            model,
+            channels=channels,
+            spec=spec,
+            targets=tcfg,
+            data=data_summary,
+            train={**c.to_dict(), "epochs_done": state["epoch"]},
+            metrics=metrics,
+        )
+    else:
+        meta = json.loads(m_path.read_text(encoding="utf-8"))
+        meta["metrics"] = {**meta.get("metrics", {}), **metrics}
+        write_text_atomic(m_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    metrics["seconds_this_run"] = time.perf_counter() - t_start
+    return metrics
+
+
+def _metrics(state: dict[str, Any], has_val: bool) -> dict[str, Any]:
+    hist = state["history"]
+    best = next((h for h in hist if h["epoch"] == state["best_epoch"]), hist[-1] if hist else {})
+    out: dict[str, Any] = {"epochs": state["epoch"], "history": hist, "best_epoch": state["best_epoch"]}
+    if hist:
+        out["train_loss"] = hist[-1].get("loss_total")
+    if has_val and best:
+        out.update(
+            {
+                "val_f1": best.get("val_f1"),
+                "val_precision": best.get("val_precision"),
+                "val_recall": best.get("val_recall"),
+            }
+        )
+    return out
