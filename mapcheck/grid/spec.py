@@ -114,6 +114,11 @@ class GridSpec:
             )
         return mask
 
+    @property
+    def crop_center_ego(self) -> FloatArray:
+        """(2,) ego x, y of the grid's centre (ahead of the ego when ``ahead_m > behind_m``)."""
+        return np.asarray(self.cell_to_ego(np.array([[self.height / 2, self.width / 2]]))[0], dtype=np.float64)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields."""
         return asdict(self)
@@ -147,8 +152,11 @@ class WorldGrid:
 
     @classmethod
     def covering(cls, spec: GridSpec, recentre_m: float, margin_m: float = 2.0) -> WorldGrid:
-        """The smallest grid (cells a multiple of 32) holding the rotated ``spec`` crop within ``recentre_m``."""
-        reach = math.hypot(max(spec.ahead_m, spec.behind_m), spec.side_m) + recentre_m + margin_m
+        """The smallest grid (multiple of 32 cells) holding the crop if its centre is within ``recentre_m`` (per axis).
+
+        The crop, rotated any way, reaches at most its half-diagonal from its centre along either map axis.
+        """
+        reach = math.hypot(0.5 * (spec.ahead_m + spec.behind_m), spec.side_m) + recentre_m + margin_m
         cells = math.ceil(2 * reach / spec.resolution_m / 32) * 32
         return cls(spec.resolution_m, cells)
 
@@ -188,7 +196,8 @@ class WorldGrid:
         inv = np.float32(1.0 / self.resolution_m)
         cols = np.floor(x_local * inv).astype(np.int32)
         rows = np.floor(y_local * inv).astype(np.int32)
-        inside = (cols >= 0) & (cols < self.size) & (rows >= 0) & (rows < self.size)
+        n = np.uint32(self.size)
+        inside = (cols.view(np.uint32) < n) & (rows.view(np.uint32) < n)  # negatives wrap to huge values
         return rows, cols, inside
 
     def pixel_T_map(self) -> FloatArray:
