@@ -303,6 +303,19 @@ def train(
         "class_weights": [weights.w_background, weights.w_foreground],
     }
     t_start = time.perf_counter()
+
+    def save(epochs_done: int, metrics: dict[str, Any]) -> None:
+        save_checkpoint(
+            out_ckpt,
+            model,
+            channels=channels,
+            spec=spec,
+            targets=tcfg,
+            data=data_summary,
+            train={**c.to_dict(), "epochs_done": epochs_done},
+            metrics=metrics,
+        )
+
     for epoch in range(state["epoch"] + 1, c.epochs + 1):
         t0 = time.perf_counter()
         train_ds.set_epoch(epoch)
@@ -345,30 +358,12 @@ def train(
         )
         metrics = _metrics(state, len(val_ds) > 0)
         if improved:
-            save_checkpoint(
-                out_ckpt,
-                model,
-                channels=channels,
-                spec=spec,
-                targets=tcfg,
-                data=data_summary,
-                train={**c.to_dict(), "epochs_done": epoch},
-                metrics=metrics,
-            )
+            save(epoch, metrics)
         _save_resume(rpath, model, opt, {**state, "identity": identity})
     metrics = _metrics(state, len(val_ds) > 0)
     w_path, m_path = checkpoint_paths(out_ckpt)
     if not w_path.is_file():
-        save_checkpoint(
-            out_ckpt,
-            model,
-            channels=channels,
-            spec=spec,
-            targets=tcfg,
-            data=data_summary,
-            train={**c.to_dict(), "epochs_done": state["epoch"]},
-            metrics=metrics,
-        )
+        save(state["epoch"], metrics)
     else:
         meta = json.loads(m_path.read_text(encoding="utf-8"))
         meta["metrics"] = {**meta.get("metrics", {}), **metrics}

@@ -27,8 +27,9 @@ def findings_and_map(tmp_path: Path):  # type: ignore[no-untyped-def]
     truth = [lines[0], lines[1] + np.array([0.0, -2.0]), lines[3], np.array([[-30.0, -3.5], [-30.0, 0.0]])]
     acc = EvidenceAccumulator(hdmap, GridSpec())
     frames = _frames(truth, seed=1)
-    frames = [type(f)("<b>evil</b>.mcap" if f.log == "log0" else f.log, f.stamp_ns, f.map_T_ego, f.detections)
-              for f in frames]
+    frames = [
+        type(f)("<b>evil</b>.mcap" if f.log == "log0" else f.log, f.stamp_ns, f.map_T_ego, f.detections) for f in frames
+    ]
     acc.add_frames(frames)
     return decide(acc), hdmap
 
@@ -59,8 +60,20 @@ def test_report_files_and_schema(findings_and_map, tmp_path: Path) -> None:  # t
     assert fc["type"] == "FeatureCollection" and len(fc["features"]) == len(findings)
     lo = hdmap.frame.to_wgs84(np.array([hdmap.bounds_m[:2]]))[0] - 1e-3
     hi = hdmap.frame.to_wgs84(np.array([hdmap.bounds_m[2:]]))[0] + 1e-3
-    required = {"finding", "stop_line_id", "intersection_id", "offset_m", "angle_deg", "observations", "detections",
-                "match_rate", "confidence", "logs", "first_seen", "last_seen"}
+    required = {
+        "finding",
+        "stop_line_id",
+        "intersection_id",
+        "offset_m",
+        "angle_deg",
+        "observations",
+        "detections",
+        "match_rate",
+        "confidence",
+        "logs",
+        "first_seen",
+        "last_seen",
+    }
     for feat in fc["features"]:
         assert feat["type"] == "Feature" and required <= set(feat["properties"])
         g = feat["geometry"]
@@ -69,7 +82,10 @@ def test_report_files_and_schema(findings_and_map, tmp_path: Path) -> None:  # t
             c = np.array(line)
             assert c.shape[1] == 2 and np.all(c >= lo) and np.all(c <= hi)
     moved = next(f for f in fc["features"] if f["properties"]["finding"] == "moved")
-    assert moved["geometry"]["type"] == "MultiLineString" and moved["properties"]["geometry_roles"] == ["observed", "map"]
+    assert moved["geometry"]["type"] == "MultiLineString" and moved["properties"]["geometry_roles"] == [
+        "observed",
+        "map",
+    ]
     inter = sorted(p.name for p in (out / "intersections").iterdir())
     assert inter == sorted(f"{i}.geojson" for i in {f.intersection_id for f in findings})
 
@@ -116,10 +132,22 @@ def test_report_opens_in_headless_chromium(findings_and_map, tmp_path: Path) -> 
     out = tmp_path / "rep"
     write_report(out, findings, hdmap.frame, _info())
     profile = tmp_path / "profile"
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0", "--dump-dom",
-           (out / "report.html").as_uri()]
+    cmd = [
+        exe,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--dump-dom",
+        (out / "report.html").as_uri(),
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     dom = res.stdout

@@ -1,0 +1,118 @@
+"""End to end, in-process: simulate a tiny town, a stale map and a drive; validate with the shipped model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapcheck.cli import main
+from mapcheck.model.checkpoint import DEFAULT_CHECKPOINT, checkpoint_paths
+
+pytestmark = pytest.mark.slow
+
+if not checkpoint_paths(DEFAULT_CHECKPOINT)[0].is_file():
+    pytest.skip("the default checkpoint is not installed (tools/train_default.sh trains it)", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from mapcheck.sim.drive import DriveConfig, simulate_drive
+    from mapcheck.sim.stale import make_stale_map
+    from mapcheck.sim.synth import simulate_world
+
+    d = tmp_path_factory.mktemp("e2e")
+    simulate_world(d / "world", 5, "grid", 240.0, (49.0, 8.4))
+    make_stale_map(d / "world" / "map.osm", d / "stale" / "map.osm", d / "truth.json", 5, moved=1, deleted=1, added=1)
+    simulate_drive(d / "world", d / "drive.mcap", DriveConfig(duration_s=30.0, seed=3, passes=2))
+    return {
+        "dir": d,
+        "world": d / "world",
+        "stale": d / "stale" / "map.osm",
+        "log": d / "drive.mcap",
+        "truth": d / "truth.json",
+    }
+
+
+def test_validate_writes_a_complete_deterministic_report(
+    town: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    d = town["dir"]
+    args = ["validate", str(town["log"]), "--map", str(town["stale"]), "--cache", str(d / "cache"), "--quiet"]
+    assert main([*args, "--out", str(d / "r1")]) == 0
+    out = capsys.readouterr().out
+    assert "report:" in out
+    summary = json.loads((d / "r1" / "summary.json").read_text())
+    assert set(summary["counts"]) == {"confirmed", "moved", "missing", "new", "unobserved"}
+    assert summary["inputs"]["logs"][0]["cached"] is False
+    assert len(summary["inputs"]["map"]["sha256"]) == 64
+    fc = json.loads((d / "r1" / "changes.geojson").read_text())
+    coords = np.array(
+        [
+            c
+            for f in fc["features"]
+            for line in (
+                f["geometry"]["coordinates"]
+                if f["geometry"]["type"] == "MultiLineString"
+                else [f["geometry"]["coordinates"]]
+            )
+            for c in line
+        ]
+    )
+    assert np.all(np.abs(coords[:, 0] - 8.4) < 0.01) and np.all(np.abs(coords[:, 1] - 49.0) < 0.01)
+    # A rerun is served from the cache and gives the same report.
+    assert main([*args, "--out", str(d / "r2")]) == 0
+    again = json.loads((d / "r2" / "summary.json").read_text())
+    assert again["inputs"]["logs"][0]["cached"] is True
+    for name in ("changes.geojson",):
+        assert (d / "r1" / name).read_bytes() == (d / "r2" / name).read_bytes()
+    assert again["counts"] == summary["counts"] and again["issues"] == summary["issues"]
+
+
+def test_cache_invalidates_when_map_or_config_changes(town: dict[str, Path], tmp_path: Path) -> None:
+    d = town["dir"]
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[validate]\nmoved_threshold_m = 0.6\n")
+    base = ["validate", str(town["log"]), "--cache", str(d / "cache"), "--quiet"]
+    assert main([*base, "--map", str(town["stale"]), "--config", str(cfg), "--out", str(tmp_path / "a")]) == 0
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
+    assert main([*base, "--map", str(town["world"] / "map.osm"), "--out", str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
+
+
+def test_shipped_model_finds_stop_lines_near_the_ego(
+    town: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(town["log"]), "--map", str(town["world"] / "map.osm"), "--json", str(out)]) == 0
+    assert "Precision" in capsys.readouterr().out or out.is_file()
+    bins = json.loads(out.read_text())["bins"]
+    near = bins[0]["n_gt"] + bins[1]["n_gt"]
+    assert near > 0
+    tp_recall = [b["recall"] for b in bins[:2] if b["recall"] is not None]
+    assert tp_recall and max(tp_recall) >= 0.3  # regression tolerance for the shipped model at 0-20 m
+
+
+def test_fixed_map_and_fail_on_change(town: dict[str, Path], tmp_path: Path) -> None:
+    d = town["dir"]
+    rc = main(
+        [
+            "validate",
+            str(town["log"]),
+            "--map",
+            str(town["stale"]),
+            "--cache",
+            str(d / "cache"),
+            "--quiet",
+            "--out",
+            str(tmp_path / "r"),
+            "--write-fixed-map",
+            "--fail-on-change",
+        ]
+    )
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    changed = sum(summary["counts"][k] for k in ("moved", "missing", "new"))
+    assert rc == (3 if changed else 0)
+    assert (tmp_path / "r" / "fixed_map.osm").is_file()
