@@ -2,10 +2,11 @@
 
 Per map stop line, each observation in range bin b is a Bernoulli trial: detected "here" (matched within
 ``moved_threshold_m`` of the map line) or not. With the model's measured per-bin recall r_b and false rate f_b
-(``DetectionRates``) the log-likelihood ratio of "the paint is here" against "it is not" is
-sum_i [d_i log(r_b/f_b) + (1 - d_i) log((1 - r_b)/(1 - f_b))], and the posterior with an even prior is its
-logistic. The same test on the matches with a consistent offset beyond the threshold gives "moved"; a line
-with a posterior under ``1 - decide_p`` is "missing"; too little evidence either way is "unobserved".
+(``DetectionRates``), "the paint is here" is a mixture of intact paint (detected with r_b) and worn paint
+(detected with r_b times a factor), "it is not" has detections at f_b; the posterior with an even prior is the
+logistic of the log-likelihood ratio. The same test on the matches with a consistent offset beyond the
+threshold gives "moved"; a line with a posterior under ``1 - decide_p`` is "missing"; too little evidence
+either way is "unobserved".
 Unmatched detections are clustered across frames (midpoints within ``cluster_radius_m`` and orientation
 within ``cluster_angle_deg``); a cluster is tested against the frames in which its place was in view and
 becomes "new". A missing map line with a new cluster of the same orientation within ``pair_radius_m`` is one
@@ -69,16 +70,29 @@ class Finding:
         return self.detections / self.observations if self.observations else 0.0
 
 
-def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates) -> float:
-    """P(paint present | per-frame detections) with an even prior."""
-    llr = 0.0
-    fr = rates.false_rate
+def _loglik(bins: Sequence[int], detected: Sequence[bool], rate: Sequence[float]) -> float:
+    out = 0.0
     for b, d in zip(bins, detected, strict=True):
-        if b < 0:
-            continue
-        r, f = rates.recall[b], fr[b]
-        llr += math.log(r / f) if d else math.log((1.0 - r) / (1.0 - f))
-    llr = max(-50.0, min(50.0, llr))
+        if b >= 0:
+            p = min(max(rate[b], 1e-6), 1.0 - 1e-6)
+            out += math.log(p) if d else math.log(1.0 - p)
+    return out
+
+
+def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates) -> float:
+    """P(paint present | per-frame detections) with an even prior.
+
+    "Present" is a mixture: worn paint (``rates.faint_fraction`` of lines) is detected at
+    ``rates.faint_recall_factor`` times the bin's recall, so a rarely detected line reads as worn, not gone.
+    """
+    faint = [r * rates.faint_recall_factor for r in rates.recall]
+    l_full = _loglik(bins, detected, rates.recall)
+    l_faint = _loglik(bins, detected, faint)
+    l_absent = _loglik(bins, detected, rates.false_rate)
+    w = rates.faint_fraction
+    m = max(l_full, l_faint)
+    l_present = m + math.log((1 - w) * math.exp(l_full - m) + w * math.exp(l_faint - m))
+    llr = max(-50.0, min(50.0, l_present - l_absent))
     return 1.0 / (1.0 + math.exp(-llr))
 
 

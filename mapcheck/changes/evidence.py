@@ -30,14 +30,17 @@ from mapcheck.typing import FloatArray
 class DetectionRates:
     """The model's measured recall and precision per range bin (from ``mapcheck evaluate``).
 
-    The decision model: a present line in bin b is detected in a frame with probability ``recall[b]``; an
-    absent one is "detected" (a false alarm near it) with probability ``false_rate[b]`` =
-    clip((1 - precision[b]) * 0.25, 0.01, 0.5).
+    The decision model: a present line in bin b is detected in a frame with probability ``recall[b]``, or
+    ``recall[b] * faint_recall_factor`` when its paint is worn (``faint_fraction`` of lines); an absent one is
+    "detected" (a false alarm near it) with probability ``false_rate[b]`` = clip((1 - precision[b]) * 0.25,
+    0.01, 0.5).
     """
 
     recall: tuple[float, ...] = (0.8, 0.75, 0.7, 0.6, 0.5)
     precision: tuple[float, ...] = (0.9, 0.85, 0.8, 0.75, 0.65)
     source: str = "defaults"
+    faint_fraction: float = 0.25  # share of stop lines with worn paint
+    faint_recall_factor: float = 0.2  # worn paint is detected at this fraction of the bin's recall
 
     def __post_init__(self) -> None:
         if len(self.recall) != len(BIN_EDGES_M) - 1 or len(self.precision) != len(BIN_EDGES_M) - 1:

@@ -99,7 +99,11 @@ def test_decisions_are_deterministic(scene: tuple[object, dict[str, int]]) -> No
 def test_posterior_uses_rates() -> None:
     rates = DetectionRates(recall=(0.9,) * 5, precision=(0.9,) * 5)
     assert posterior([0] * 5, [True] * 5, rates) > 0.999
-    assert posterior([0] * 5, [False] * 5, rates) < 0.001
+    assert posterior([0] * 40, [False] * 40, rates) < 0.01
+    # a few misses could be worn paint: not enough to call the line gone
+    assert posterior([0] * 5, [False] * 5, rates) > 0.05
+    # rare detections at the map position read as worn paint, not as a removed line
+    assert posterior([1] * 30, [True] * 5 + [False] * 25, rates) > 0.95
     weak = DetectionRates(recall=(0.3,) * 5, precision=(0.9,) * 5)
     # a weak detector's misses say less about absence than a strong one's
     assert posterior([4] * 5, [False] * 5, weak) > posterior([4] * 5, [False] * 5, rates)
