@@ -79,19 +79,20 @@ def _loglik(bins: Sequence[int], detected: Sequence[bool], rate: Sequence[float]
     return out
 
 
-def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates) -> float:
+def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates, worn: bool = True) -> float:
     """P(paint present | per-frame detections) with an even prior.
 
     "Present" is a mixture: worn paint (``rates.faint_fraction`` of lines) is detected at
     ``rates.faint_recall_factor`` times the bin's recall, so a rarely detected line reads as worn, not gone.
+    ``worn=False`` drops that component (for candidate new lines, where rare detections are more likely noise).
     """
     faint = [r * rates.faint_recall_factor for r in rates.recall]
     l_full = _loglik(bins, detected, rates.recall)
     l_faint = _loglik(bins, detected, faint)
     l_absent = _loglik(bins, detected, rates.false_rate)
-    w = rates.faint_fraction
+    w = rates.faint_fraction if worn else 0.0
     m = max(l_full, l_faint)
-    l_present = m + math.log((1 - w) * math.exp(l_full - m) + w * math.exp(l_faint - m))
+    l_present = m + math.log(max((1 - w) * math.exp(l_full - m) + w * math.exp(l_faint - m), 1e-300))
     llr = max(-50.0, min(50.0, l_present - l_absent))
     return 1.0 / (1.0 + math.exp(-llr))
 
@@ -253,7 +254,7 @@ def decide(
                 seen_det.append((log, stamp) in frames)
         if len(seen_bins) < p.min_observations:
             continue
-        prob = posterior(seen_bins, seen_det, rates)
+        prob = posterior(seen_bins, seen_det, rates, worn=False)
         if prob < p.decide_p:
             continue
         stamps = sorted(s for _, s in frames)
