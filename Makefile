@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check mapcheck tests benchmarks
+	$(VENV)/bin/ruff check mapcheck tests benchmarks tools
 
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy mapcheck
