@@ -53,7 +53,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     },
     "model": {
         "threads": 2,
-        "threshold": 0.5,
+        "threshold": 0.0,  # 0 = the checkpoint's tuned threshold (inference.threshold), else 0.5
     },
     "lines": {
         "merge_dist_m": 0.3,

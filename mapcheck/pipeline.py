@@ -107,6 +107,15 @@ class ReplayStats:
     frames: int = 0
 
 
+def model_threshold(predictor: Any, config: Config) -> float:
+    """The segmentation threshold: config ``model.threshold`` if > 0, else the checkpoint's tuned one, else 0.5."""
+    t = float(config.get("model", "threshold"))
+    if t > 0:
+        return t
+    meta = getattr(getattr(predictor, "checkpoint", None), "meta", {}) or {}
+    return float((meta.get("inference") or {}).get("threshold", 0.5))
+
+
 def iter_predictions(
     log: LogInput,
     predictor: Any,
@@ -123,7 +132,7 @@ def iter_predictions(
     spec = predictor.spec
     fuser = Fuser(spec, config)
     period_ns = int(1e9 / float(config.get("validate", "inference_hz")))
-    threshold = float(config.get("model", "threshold"))
+    threshold = model_threshold(predictor, config)
     merge = (
         float(config.get("lines", "merge_dist_m")),
         float(config.get("lines", "merge_angle_deg")),

@@ -1,6 +1,6 @@
 """Pick the segmentation threshold on validation towns (never the test towns): one prediction pass, many thresholds.
 
-    .venv/bin/python tools/tune_threshold.py --model CKPT LOG:MAP [LOG:MAP ...] [--thresholds 0.5 0.6 ...]
+    .venv/bin/python tools/tune_threshold.py --model CKPT LOG=MAP [LOG=MAP ...] [--thresholds 0.5 0.6 ...]
 
 Prints the paper's table per threshold and the one with the best mean F1 over the five range bins.
 """
@@ -21,7 +21,7 @@ from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("pairs", nargs="+", help="LOG:MAP")
+    ap.add_argument("pairs", nargs="+", help="LOG=MAP")
     ap.add_argument("--model", required=True)
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.5, 0.6, 0.7, 0.8, 0.9])
     args = ap.parse_args()
@@ -29,7 +29,7 @@ def main() -> None:
     pred = Predictor(args.model, threads=2)
     metrics = {t: RangeBinnedMetrics() for t in args.thresholds}
     for pair in args.pairs:
-        log, map_path = pair.rsplit(":", 1)
+        log, map_path = pair.split("=", 1)
         hd = load_map(map_path)
         for g, prob, _ in iter_predictions(LogInput((Path(log),)), pred, cfg, ReplayStats()):
             gt = gt_segments_ego(hd, g.map_T_ego.to_se2(), pred.spec)
