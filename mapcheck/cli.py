@@ -71,7 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     debug = _debug_requested(args)
     try:
-        cli.main(args=args, prog_name="mapcheck", standalone_mode=False)
+        rv = cli.main(args=args, prog_name="mapcheck", standalone_mode=False)
+        if isinstance(rv, int) and not isinstance(rv, bool):
+            return rv  # click returns the code of a raised click.exceptions.Exit here
     except MapcheckError as exc:
         if debug:
             raise

@@ -88,11 +88,14 @@ def test_shipped_model_finds_stop_lines_near_the_ego(
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(town["log"]), "--map", str(town["world"] / "map.osm"), "--json", str(out)]) == 0
     assert "Precision" in capsys.readouterr().out or out.is_file()
-    bins = json.loads(out.read_text())["bins"]
-    near = bins[0]["n_gt"] + bins[1]["n_gt"]
-    assert near > 0
-    tp_recall = [b["recall"] for b in bins[:2] if b["recall"] is not None]
-    assert tp_recall and max(tp_recall) >= 0.3  # regression tolerance for the shipped model at 0-20 m
+    bins = json.loads(out.read_text())["bins"][:3]  # 0-30 m
+    n_gt = sum(b["n_gt"] for b in bins)
+    tp = sum(round((b["recall"] or 0.0) * b["n_gt"]) for b in bins)
+    n_pred = sum(b["n_pred"] for b in bins)
+    assert n_gt > 0
+    # regression tolerance for the shipped model (it measured recall 0.55, precision 0.97 at 0-30 m here)
+    assert tp / n_gt >= 0.3
+    assert n_pred > 0 and tp / n_pred >= 0.6
 
 
 def test_fixed_map_and_fail_on_change(town: dict[str, Path], tmp_path: Path) -> None:
