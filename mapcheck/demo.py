@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mapcheck.changes.score import score_findings
 from mapcheck.config import Config
 from mapcheck.pipeline import LogInput
@@ -56,23 +58,33 @@ def run_demo(
         f"town: {s.style}, {s.size_m:.0f} m, {len(world.intersections)} intersections, "
         f"{len(world.stop_lines_truth)} stop lines  ({time.perf_counter() - t0:.1f} s)"
     )
+    logs = []
+    traces = []
+    for k in range(s.drives):
+        path = work / f"drive{k}.mcap"
+        t1 = time.perf_counter()
+        summary = simulate_drive(
+            world_dir, path, DriveConfig(duration_s=s.duration_s, seed=s.seed * 100 + k, passes=s.passes)
+        )
+        traces.append(summary.ego_trace[:, 1:3])
+        say(f"drive {k}: {s.duration_s:.0f} s simulated in {time.perf_counter() - t1:.1f} s -> {path.name}")
+        logs.append(LogInput((path,)))
+    # The changes go where the fleet drove: a stop line or approach within 30 m of a drive's trace.
     stale = work / "stale" / "map.osm"
     truth_path = work / "stale" / "truth.json"
     truth = make_stale_map(
-        world_dir / "map.osm", stale, truth_path, s.seed, moved=s.moved, deleted=s.deleted, added=s.added
+        world_dir / "map.osm",
+        stale,
+        truth_path,
+        s.seed,
+        moved=s.moved,
+        deleted=s.deleted,
+        added=s.added,
+        near_xy_m=np.concatenate(traces),
+        near_radius_m=20.0,
     )
     c = truth["counts"]
     say(f"stale map: {c['moved']} moved, {c['deleted']} deleted, {c['added']} added  -> {stale}")
-    logs = []
-    for k in range(s.drives):
-        path = work / f"drive{k}.mcap"
-        if not path.exists():
-            t1 = time.perf_counter()
-            simulate_drive(
-                world_dir, path, DriveConfig(duration_s=s.duration_s, seed=s.seed * 100 + k, passes=s.passes)
-            )
-            say(f"drive {k}: {s.duration_s:.0f} s simulated in {time.perf_counter() - t1:.1f} s -> {path.name}")
-        logs.append(LogInput((path,)))
     t2 = time.perf_counter()
     res = validate(logs, stale, out_dir, model, config, cache_dir=work / "cache")
     say(f"validate: {len(logs)} logs in {time.perf_counter() - t2:.1f} s")

@@ -177,13 +177,26 @@ def make_stale_map(
     deleted: int | None = None,
     added: int | None = None,
     config: Config | None = None,
+    near_xy_m: FloatArray | None = None,
+    near_radius_m: float = 30.0,
 ) -> dict[str, Any]:
-    """Write STALE.osm (+ projector yaml beside it) and TRUTH.json; returns the truth document."""
+    """Write STALE.osm (+ projector yaml beside it) and TRUTH.json; returns the truth document.
+
+    ``near_xy_m`` (N, 2), e.g. a drive's ego trace, restricts the changes to stop lines and approaches within
+    ``near_radius_m`` of those points (so a demo's drives see its changes).
+    """
     src = Path(map_path)
     hd = load_map(src, config, tolerant=True)
     osm = OsmEditor(parse_osm_tree(src), hd)
     rng = np.random.default_rng([seed, 31])
-    ids = sorted(sid for sid in hd.stop_lines if sid in osm.ways)
+
+    def near(xy: FloatArray) -> bool:
+        if near_xy_m is None:
+            return True
+        return bool(np.min(np.linalg.norm(np.asarray(near_xy_m)[:, :2] - xy, axis=1)) <= near_radius_m)
+
+    all_ids = sorted(sid for sid in hd.stop_lines if sid in osm.ways)
+    ids = [sid for sid in all_ids if near(hd.stop_lines[sid].midpoint_m)]
     n = len(ids)
     want = {
         "moved": max(1, round(0.15 * n)) if moved is None else moved,
@@ -198,7 +211,7 @@ def make_stale_map(
         changes.append(_move(osm, hd, sid, rng))
     for sid in sorted(order[n_moved : n_moved + n_deleted]):
         changes.append(_delete(osm, hd, sid))
-    groups = added_candidates(hd)
+    groups = [g for g in added_candidates(hd) if near(0.5 * (g[0].left_end_m + g[0].right_end_m))]
     pick = [groups[i] for i in sorted(rng.permutation(len(groups))[: want["added"]].tolist())] if groups else []
     for group in pick:
         changes.append(_add(osm, hd, group))
@@ -217,9 +230,9 @@ def make_stale_map(
         "stale_map": str(out),
         "frame": hd.frame.describe(),
         "requested": want,
-        "counts": {**counts, "unchanged": n - len(touched)},
+        "counts": {**counts, "unchanged": len(all_ids) - len(touched)},
         "changes": changes,
-        "unchanged_stop_line_ids": [i for i in ids if i not in touched],
+        "unchanged_stop_line_ids": [i for i in all_ids if i not in touched],
     }
     write_text_atomic(truth_path, json.dumps(truth, indent=1) + "\n")
     return truth
