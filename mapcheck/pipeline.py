@@ -25,7 +25,6 @@ from mapcheck.config import Config
 from mapcheck.errors import InputNotFoundError, LogError
 from mapcheck.geo import SE2
 from mapcheck.grid.fusion import Fuser, GridFrame
-from mapcheck.grid.render import render
 from mapcheck.hdmap import HDMap
 from mapcheck.io import atomic_dir
 from mapcheck.lines import Segment, mask_to_segments
@@ -77,21 +76,28 @@ class LogResult:
 
 
 def snapshot_png(grid: GridFrame, prob: np.ndarray, detections_ego: Sequence[Segment]) -> bytes:
-    """A small PNG: the channel mosaic, then the prediction with the detected segments."""
-    mosaic = render(grid)
-    h = mosaic.shape[0]
-    p = (np.clip(prob, 0, 1) * 255).astype(np.uint8)
-    pred = cv2.applyColorMap(p, cv2.COLORMAP_MAGMA)
+    """A small PNG, driving direction up: the grid as colour beside the prediction with its segments.
+
+    Colour: red intensity, green occupancy (unknown is black), blue markings; detected segments in green.
+    Cheap enough to make for every inference frame.
+    """
+
+    def ch(name: str) -> np.ndarray:
+        if name not in grid.channels:
+            return np.zeros(grid.spec.shape, np.uint8)
+        out: np.ndarray = (np.clip(grid.grid[grid.channels.index(name)], 0, 1) * 255).astype(np.uint8)
+        return out
+
+    occ = ch("occupancy").astype(np.int16)
+    occ = np.clip((occ - 128) * 2, 0, 255).astype(np.uint8)  # 0.5 (unknown) -> black
+    inputs = np.dstack([ch("markings"), occ, ch("intensity")])  # BGR
+    pred = cv2.applyColorMap((np.clip(prob, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
     for s in detections_ego:
         rc = grid.spec.ego_to_cell(s.as_array())
         a, b = (int(round(rc[0, 1])), int(round(rc[0, 0]))), (int(round(rc[1, 1])), int(round(rc[1, 0])))
         cv2.line(pred, a, b, (80, 255, 80), 1)
-    pred = cv2.resize(pred, (int(pred.shape[1] * h / pred.shape[0]), h), interpolation=cv2.INTER_NEAREST)
-    img = np.concatenate([mosaic if mosaic.ndim == 3 else cv2.cvtColor(mosaic, cv2.COLOR_GRAY2BGR), pred], axis=1)
-    if img.shape[1] > 1600:
-        f = 1600 / img.shape[1]
-        img = cv2.resize(img, (1600, int(img.shape[0] * f)), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".png", img)
+    img = np.concatenate([inputs, np.full((grid.spec.height, 4, 3), 255, np.uint8), pred], axis=1)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise LogError("could not encode a snapshot PNG")
     return bytes(buf.tobytes())

@@ -58,12 +58,13 @@ def _rates(meta: dict[str, Any]) -> DetectionRates:
 
 
 _WORKER: dict[str, Any] = {}
+INFER_BATCH = 4  # fastest per frame on the 2-core CPU (measured: 1 -> 29.8 ms, 4 -> 22.0 ms, 8 -> 29.6 ms)
 
 
 def _init_worker(model_path: str, threads: int) -> None:
     from mapcheck.model.infer import Predictor
 
-    _WORKER["predictor"] = Predictor(model_path, threads=threads)
+    _WORKER["predictor"] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
 
 
 def _work(log: LogInput, config_values: dict[str, Any]) -> LogResult:
@@ -91,7 +92,7 @@ def validate(
     map_sha = file_sha256(Path(map_path))
     model_path = default_checkpoint(model)
     threads = int(cfg.get("model", "threads"))
-    predictor = Predictor(model_path, threads=threads)
+    predictor = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
     model_sha = file_sha256(predictor.checkpoint.path)
     cache = Path(cache_dir) if cache_dir is not None else Path(out_dir or default_out_dir()).parent / ".mapcheck-cache"
     keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
