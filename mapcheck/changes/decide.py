@@ -116,13 +116,27 @@ def _shifted(xy: FloatArray, perp_m: float, angle_deg: float) -> tuple[FloatArra
     return out, (float(off[0]), float(off[1]))
 
 
+def _perp_at_centre(o: Observation) -> float:
+    """The detection's perpendicular offset where it crosses the map line's centre normal.
+
+    A rotated line seen only in part has its midpoint off-centre; its offset at the centre is
+    ``perp - tan(angle) * along``, which does not depend on which part was seen.
+    """
+    if not o.matched:
+        return math.nan
+    a = math.radians(o.angle_deg)
+    if abs(a) > math.radians(20.0):
+        return o.perp_offset_m
+    return o.perp_offset_m - math.tan(a) * o.along_offset_m
+
+
 def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
     sl = acc.hdmap.stop_lines[sid]
     obs = acc.observations[sid]
     logs, first, last = _frames(obs)
     bins = [o.bin for o in obs]
-    here = [o.matched and abs(o.perp_offset_m) <= p.moved_threshold_m for o in obs]
-    away = [o for o in obs if o.matched and abs(o.perp_offset_m) > p.moved_threshold_m]
+    here = [o.matched and abs(_perp_at_centre(o)) <= p.moved_threshold_m for o in obs]
+    away = [o for o in obs if o.matched and abs(_perp_at_centre(o)) > p.moved_threshold_m]
     n_det = sum(o.matched for o in obs)
     base = Finding(
         "unobserved",
@@ -141,15 +155,15 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         return replace(base, note="too few observations")
     p_here = posterior(bins, here, rates)
     if away:
-        perps = np.array([o.perp_offset_m for o in away])
+        perps = np.array([_perp_at_centre(o) for o in away])
         med = float(np.median(perps))
-        consistent = [o for o in away if abs(o.perp_offset_m - med) <= p.max_offset_spread_m]
+        consistent = [o for o in away if abs(_perp_at_centre(o) - med) <= p.max_offset_spread_m]
         spread = float(np.median(np.abs(perps - med)))
         moved_mask = [o in consistent for o in obs]
         p_moved = posterior(bins, moved_mask, rates)
         if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
             ang = float(np.median([o.angle_deg for o in consistent]))
-            new_xy, off = _shifted(sl.xy_m, float(np.median([o.perp_offset_m for o in consistent])), ang)
+            new_xy, off = _shifted(sl.xy_m, float(np.median([_perp_at_centre(o) for o in consistent])), ang)
             return replace(
                 base,
                 finding="moved",
@@ -161,8 +175,8 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
                 decisive_frames=tuple((o.log, o.stamp_ns) for o in consistent[:3]),
             )
     if p_here >= p.decide_p:
-        hits = [o for o in obs if o.matched and abs(o.perp_offset_m) <= p.moved_threshold_m]
-        perp = float(np.median([o.perp_offset_m for o in hits])) if hits else 0.0
+        hits = [o for o in obs if o.matched and abs(_perp_at_centre(o)) <= p.moved_threshold_m]
+        perp = float(np.median([_perp_at_centre(o) for o in hits])) if hits else 0.0
         ang = float(np.median([o.angle_deg for o in hits])) if hits else 0.0
         obs_xy, off = _shifted(sl.xy_m, perp, ang)
         return replace(
