@@ -7,9 +7,12 @@ holds the frames' detections (map frame), the ego poses and small PNG snapshots 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
+import os
+import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -29,7 +32,7 @@ from mapcheck.hdmap import HDMap
 from mapcheck.io import atomic_dir
 from mapcheck.lines import Segment, mask_to_segments
 
-CACHE_VERSION = "1"
+CACHE_VERSION = "2"
 
 
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
@@ -68,7 +71,7 @@ class LogResult:
     log: str
     sha256: str
     frames: list[FrameDetections]
-    snapshots: dict[int, bytes] = field(default_factory=dict)
+    snapshots: dict[int, Path] = field(default_factory=dict)  # PNG files on disk, so memory stays flat
     issues: list[str] = field(default_factory=list)
     stages_s: dict[str, float] = field(default_factory=dict)
     log_duration_s: float = 0.0
@@ -194,18 +197,24 @@ def process_log(
     log: LogInput,
     predictor: Any,
     config: Config,
+    snapshot_dir: Path,
     progress: Callable[[float], None] | None = None,
 ) -> LogResult:
-    """Detections (map frame) and snapshots of one log at ``validate.inference_hz``."""
+    """Detections (map frame) of one log at ``validate.inference_hz``.
+
+    A PNG snapshot per frame goes to ``snapshot_dir``, not into memory, so memory stays flat in log length.
+    """
     t_all = time.perf_counter()
     stats = ReplayStats()
     frames: list[FrameDetections] = []
-    snaps: dict[int, bytes] = {}
+    snaps: dict[int, Path] = {}
+    snapshot_dir.mkdir(parents=True, exist_ok=True)
     for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
         t0 = time.perf_counter()
         pose = g.map_T_ego.to_se2()
         frames.append(FrameDetections(log.name, g.stamp_ns, pose, tuple(s.transformed(pose, "map") for s in segs)))
-        snaps[g.stamp_ns] = snapshot_png(g, prob, segs)
+        snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
+        snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
         stats.stages_s["lines"] += time.perf_counter() - t0
     stages = dict(stats.stages_s)
     stages["total"] = time.perf_counter() - t_all
@@ -224,8 +233,13 @@ def _seg_json(s: Segment) -> list[float]:
     return [*s.p_start.tolist(), *s.p_end.tolist(), s.score]
 
 
-def save_cached(cache_dir: Path, key: str, res: LogResult) -> None:
-    """Store a log result atomically."""
+def staging_dir(cache_dir: Path, key: str) -> Path:
+    """Where a log's snapshots are written while it is processed (moved into the entry by ``save_cached``)."""
+    return cache_dir / f".{key}.staging"
+
+
+def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
+    """Store a log result atomically; its snapshot files move into the entry. Returns it with the new paths."""
     with atomic_dir(cache_dir / key) as tmp:
         doc = {
             "log": res.log,
@@ -245,8 +259,11 @@ def save_cached(cache_dir: Path, key: str, res: LogResult) -> None:
         (tmp / "result.json").write_text(json.dumps(doc), encoding="utf-8")
         snap_dir = tmp / "snapshots"
         snap_dir.mkdir()
-        for stamp, png in res.snapshots.items():
-            (snap_dir / f"{stamp}.png").write_bytes(png)
+        for png in res.snapshots.values():
+            os.replace(png, snap_dir / png.name)
+    shutil.rmtree(staging_dir(cache_dir, key), ignore_errors=True)
+    final = cache_dir / key / "snapshots"
+    return dataclasses.replace(res, snapshots={s: final / p.name for s, p in res.snapshots.items()})
 
 
 def load_cached(cache_dir: Path, key: str) -> LogResult | None:
@@ -267,7 +284,7 @@ def load_cached(cache_dir: Path, key: str) -> LogResult | None:
         ]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    snaps = {int(q.stem): q.read_bytes() for q in sorted((cache_dir / key / "snapshots").glob("*.png"))}
+    snaps = {int(q.stem): q for q in sorted((cache_dir / key / "snapshots").glob("*.png"))}
     return LogResult(
         doc["log"],
         doc["sha256"],

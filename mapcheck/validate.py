@@ -28,6 +28,7 @@ from mapcheck.pipeline import (
     realtime_factor,
     run_decisions,
     save_cached,
+    staging_dir,
 )
 from mapcheck.report import ReportInputs, write_report
 
@@ -67,8 +68,8 @@ def _init_worker(model_path: str, threads: int) -> None:
     _WORKER["predictor"] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
 
 
-def _work(log: LogInput, config_values: dict[str, Any]) -> LogResult:
-    return process_log(log, _WORKER["predictor"], Config(config_values))
+def _work(log: LogInput, config_values: dict[str, Any], snapshot_dir: Path) -> LogResult:
+    return process_log(log, _WORKER["predictor"], Config(config_values), snapshot_dir)
 
 
 def validate(
@@ -110,17 +111,17 @@ def validate(
         ctx = mp.get_context("spawn")
         per = max(1, threads // workers)
         with ProcessPoolExecutor(min(workers, len(todo)), ctx, _init_worker, (str(model_path), per)) as pool:
-            futs = {lg: pool.submit(_work, lg, {k: dict(v) for k, v in cfg.values.items()}) for lg in todo}
+            values = {k: dict(v) for k, v in cfg.values.items()}
+            futs = {lg: pool.submit(_work, lg, values, staging_dir(cache, keys[lg])) for lg in todo}
             for lg in todo:
-                results[lg] = futs[lg].result()
-                save_cached(cache, keys[lg], results[lg])
+                results[lg] = save_cached(cache, keys[lg], futs[lg].result())
                 if progress:
                     progress(lg.name, 1.0)
     else:
         for lg in todo:
             cb = (lambda f, name=lg.name: progress(name, f)) if progress else None
-            results[lg] = process_log(lg, predictor, cfg, cb)
-            save_cached(cache, keys[lg], results[lg])
+            res = process_log(lg, predictor, cfg, staging_dir(cache, keys[lg]), cb)
+            results[lg] = save_cached(cache, keys[lg], res)
     ordered = [results[lg] for lg in logs]
     t0 = time.perf_counter()
     findings = run_decisions(hd, predictor.spec, ordered, cfg, _rates(predictor.checkpoint.meta))
@@ -131,7 +132,7 @@ def validate(
         key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
         for frame in f.decisive_frames[:1]:
             if f.finding in ("moved", "missing", "new") and frame in snaps:
-                decisive[key] = snaps[frame]
+                decisive[key] = snaps[frame].read_bytes()
     stages: dict[str, float] = {}
     for r in ordered:
         for name, v in r.stages_s.items():

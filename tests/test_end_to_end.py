@@ -119,3 +119,15 @@ def test_fixed_map_and_fail_on_change(town: dict[str, Path], tmp_path: Path) -> 
     changed = sum(summary["counts"][k] for k in ("moved", "missing", "new"))
     assert rc == (3 if changed else 0)
     assert (tmp_path / "r" / "fixed_map.osm").is_file()
+
+
+def test_parallel_workers_give_the_same_report(town: dict[str, Path], tmp_path: Path) -> None:
+    import shutil
+
+    second = tmp_path / "drive_copy.mcap"
+    shutil.copyfile(town["log"], second)
+    base = ["validate", str(town["log"]), str(second), "--map", str(town["stale"]), "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "one"), "--cache", str(tmp_path / "c1")]) == 0
+    assert main([*base, "--out", str(tmp_path / "two"), "--cache", str(tmp_path / "c2"), "--workers", "2"]) == 0
+    assert (tmp_path / "one" / "changes.geojson").read_bytes() == (tmp_path / "two" / "changes.geojson").read_bytes()
+    assert not list((tmp_path / "c2").glob(".*staging"))
