@@ -32,7 +32,7 @@ from mapcheck.hdmap import HDMap
 from mapcheck.io import atomic_dir
 from mapcheck.lines import Segment, mask_to_segments
 
-CACHE_VERSION = "2"
+CACHE_VERSION = "3"
 
 
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
@@ -114,6 +114,31 @@ class ReplayStats:
     issues: list[str] = field(default_factory=list)
     stages_s: dict[str, float] = field(default_factory=lambda: {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0})
     frames: int = 0
+    stopped: dict[int, tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
+
+
+STOPPED_MPS = 0.5
+
+
+def stopped_vehicles(tracks: Any, grid: GridFrame, prev: GridFrame | None) -> tuple[tuple[float, float, float], ...]:
+    """Stationary vehicles at the grid's stamp, (x_m, y_m, yaw_rad) in the map frame.
+
+    Tracked cars, trucks and buses slower than 0.5 m/s seen within the last second, and the ego when it moved
+    slower than that since the previous grid.
+    """
+    out: list[tuple[float, float, float]] = []
+    if tracks is not None and tracks.n and abs(grid.stamp_ns - tracks.stamp_ns) <= 1_000_000_000:
+        speed = np.hypot(tracks.velocity_mps[:, 0], tracks.velocity_mps[:, 1])
+        keep = (speed < STOPPED_MPS) & np.isin(tracks.label, (1, 2, 3))
+        for (x, y), yaw in zip(tracks.xy_m[keep], tracks.yaw_rad[keep], strict=True):
+            out.append((float(x), float(y), float(yaw)))
+    if prev is not None and grid.stamp_ns > prev.stamp_ns:
+        a, b = prev.map_T_ego.to_se2(), grid.map_T_ego.to_se2()
+        dt = (grid.stamp_ns - prev.stamp_ns) / 1e9
+        if math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) / dt < STOPPED_MPS:
+            c, s_ = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+            out.append((b.x_m + 1.4 * c, b.y_m + 1.4 * s_, b.yaw_rad))  # vehicle centre, 1.4 m ahead of the axle
+    return tuple(out)
 
 
 def model_threshold(predictor: Any, config: Config) -> float:
@@ -166,6 +191,7 @@ def iter_predictions(
         next_ns: int | None = None
         start_ns: int | None = None
         pending: list[GridFrame] = []
+        prev: GridFrame | None = None
         t0 = time.perf_counter()
         for frame in replay.frames():
             fuser.update(frame)
@@ -177,7 +203,10 @@ def iter_predictions(
             if frame.stamp_ns < next_ns:
                 continue
             next_ns += period_ns * max(1, (frame.stamp_ns - next_ns) // period_ns + 1)
-            pending.append(fuser.snapshot())
+            snap = fuser.snapshot()
+            stats.stopped[snap.stamp_ns] = stopped_vehicles(fuser.last_tracks, snap, prev)
+            prev = snap
+            pending.append(snap)
             if progress is not None and stats.duration_s > 0:
                 progress(min(1.0, (frame.stamp_ns - start_ns) / 1e9 / stats.duration_s))
             if len(pending) >= batch:
@@ -212,7 +241,8 @@ def process_log(
     for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
         t0 = time.perf_counter()
         pose = g.map_T_ego.to_se2()
-        frames.append(FrameDetections(log.name, g.stamp_ns, pose, tuple(s.transformed(pose, "map") for s in segs)))
+        dets = tuple(s.transformed(pose, "map") for s in segs)
+        frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ())))
         snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
         snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
         stats.stages_s["lines"] += time.perf_counter() - t0
@@ -252,6 +282,7 @@ def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
                     "stamp_ns": f.stamp_ns,
                     "pose": [f.map_T_ego.x_m, f.map_T_ego.y_m, f.map_T_ego.yaw_rad],
                     "detections": [_seg_json(s) for s in f.detections],
+                    "stopped": [list(v) for v in f.stopped_xyh],
                 }
                 for f in res.frames
             ],
@@ -279,6 +310,7 @@ def load_cached(cache_dir: Path, key: str) -> LogResult | None:
                 int(f["stamp_ns"]),
                 SE2(*f["pose"]),
                 tuple(Segment(d[:2], d[2:4], frame="map", score=d[4]) for d in f["detections"]),
+                tuple((float(a), float(b), float(c)) for a, b, c in f.get("stopped", [])),
             )
             for f in doc["frames"]
         ]

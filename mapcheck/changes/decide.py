@@ -9,8 +9,9 @@ threshold gives "moved"; a line with a posterior under ``1 - decide_p`` is "miss
 either way is "unobserved".
 Unmatched detections are clustered across frames (midpoints within ``cluster_radius_m`` and orientation
 within ``cluster_angle_deg``); a cluster is tested against the frames in which its place was in view and
-becomes "new". A missing map line with a new cluster of the same orientation within ``pair_radius_m`` is one
-"moved" finding, not a missing and a new.
+becomes "new". A line that would be "missing" but at which traffic was seen waiting stays "unobserved" (worn
+paint, not a removed line). A missing map line with a new cluster of the same orientation within
+``pair_radius_m`` is one "moved" finding, not a missing and a new.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class DecisionParams:
     cluster_angle_deg: float = 12.0
     pair_radius_m: float = 8.0
     min_cluster_frames: int = 2
+    min_traffic_stops: int = 2  # frames with traffic waiting at an undetected line that keep it from "missing"
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,13 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             decisive_frames=tuple((o.log, o.stamp_ns) for o in hits[:1]),
         )
     if p_here <= 1.0 - p.decide_p:
+        stops = sum(o.traffic_stop for o in obs)
+        if stops >= p.min_traffic_stops:
+            return replace(
+                base,
+                confidence=p_here,
+                note=f"paint not detected, but traffic stopped at the line in {stops} frames: worn paint?",
+            )
         misses = [o for o in obs if not o.matched]
         misses.sort(key=lambda o: o.range_m)
         return replace(

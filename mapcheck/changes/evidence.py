@@ -74,6 +74,7 @@ class FrameDetections:
     stamp_ns: int
     map_T_ego: SE2
     detections: tuple[Segment, ...]
+    stopped_xyh: tuple[tuple[float, float, float], ...] = ()  # stationary vehicles (x_m, y_m, yaw_rad), ego incl.
 
 
 @dataclass
@@ -89,6 +90,7 @@ class Observation:
     along_offset_m: float = math.nan
     angle_deg: float = math.nan  # signed, detection minus map line, in (-90, 90]
     detection: FloatArray | None = None  # (2, 2) map frame
+    traffic_stop: bool = False  # a stationary vehicle waited just upstream of the line, facing it
 
 
 @dataclass
@@ -159,6 +161,7 @@ class EvidenceAccumulator:
                 obs.along_offset_m = m.along_offset_m
                 obs.angle_deg = signed_angle_deg(self._map_segs[gi], d)
                 obs.detection = d.copy()
+            obs.traffic_stop = self._traffic_stops(sid, frame.stopped_xyh)
             self.observations[sid].append(obs)
         hidden = np.flatnonzero(~visible)
         if len(hidden) and len(det):
@@ -172,6 +175,23 @@ class EvidenceAccumulator:
                 continue
             seg = frame.detections[j]
             self.candidates.append(Candidate(frame.log, frame.stamp_ns, det[j].copy(), float(seg.score)))
+
+    def _traffic_stops(self, sid: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
+        """A stationary vehicle 0.5-10 m upstream of the line, within its span, heading its way."""
+        sl = self.hdmap.stop_lines[sid]
+        if not stopped or not math.isfinite(sl.heading_rad):
+            return False
+        h = np.array([math.cos(sl.heading_rad), math.sin(sl.heading_rad)])
+        seg = self._map_segs[self._ids.index(sid)]
+        mid = seg.mean(axis=0)
+        u = (seg[1] - seg[0]) / max(float(np.hypot(*(seg[1] - seg[0]))), 1e-9)
+        half = 0.5 * float(np.hypot(*(seg[1] - seg[0]))) + 0.5
+        for x, y, yaw in stopped:
+            rel = np.array([x, y]) - mid
+            ahead = float(rel @ h)
+            if -10.0 <= ahead <= -0.5 and abs(float(rel @ u)) <= half and math.cos(yaw - sl.heading_rad) > 0.87:
+                return True
+        return False
 
     def add_frames(self, frames: Sequence[FrameDetections]) -> None:
         """Integrate many frames in order."""

@@ -108,3 +108,24 @@ def test_posterior_uses_rates() -> None:
     # a weak detector's misses say less about absence than a strong one's
     assert posterior([4] * 5, [False] * 5, weak) > posterior([4] * 5, [False] * 5, rates)
     assert posterior([], [], rates) == 0.5
+
+
+def test_traffic_waiting_at_an_undetected_line_keeps_it_from_missing(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    sl = hdmap.stop_lines[ids["stop0"]]  # type: ignore[attr-defined]
+    # eastbound approach: the line is at x = -8; a car waits 3 m before it, facing east
+    waiting = ((float(sl.xy_m[:, 0].mean()) - 3.0, float(sl.xy_m[:, 1].mean()), 0.0),)
+    plain = _frames([], seed=4)
+    with_traffic = [FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, waiting) for f in plain]
+    results = {}
+    for name, frames in (("plain", plain), ("traffic", with_traffic)):
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(frames)
+        results[name] = next(f for f in decide(acc) if f.stop_line_id == ids["stop0"])
+    assert results["plain"].finding == "missing"
+    assert results["traffic"].finding == "unobserved" and "traffic" in results["traffic"].note
+    # a car facing the other way, or beyond the line, is no evidence
+    wrong_way = ((waiting[0][0], waiting[0][1], math.pi),)
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames([FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, wrong_way) for f in plain])
+    assert next(f for f in decide(acc) if f.stop_line_id == ids["stop0"]).finding == "missing"
