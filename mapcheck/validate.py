@@ -124,7 +124,8 @@ def validate(
             results[lg] = save_cached(cache, keys[lg], res)
     ordered = [results[lg] for lg in logs]
     t0 = time.perf_counter()
-    findings = run_decisions(hd, predictor.spec, ordered, cfg, _rates(predictor.checkpoint.meta))
+    rates = _rates(predictor.checkpoint.meta)
+    findings = run_decisions(hd, predictor.spec, ordered, cfg, rates)
     t_decide = time.perf_counter() - t0
     decisive: dict[str, bytes] = {}
     snaps = {(r.log, s): png for r in ordered for s, png in r.snapshots.items()}
@@ -159,9 +160,9 @@ def validate(
             "name": predictor.checkpoint.path.name,
             "sha256": model_sha,
             "rates": {
-                "recall": list(_rates(predictor.checkpoint.meta).recall),
-                "precision": list(_rates(predictor.checkpoint.meta).precision),
-                "source": _rates(predictor.checkpoint.meta).source,
+                "recall": list(rates.recall),
+                "precision": list(rates.precision),
+                "source": rates.source,
             },
         },
         config_hash=cfg.digest(),
