@@ -234,6 +234,9 @@ def matrix_to_quat(r: FloatArray) -> tuple[float, float, float, float]:
     return float(x), float(y), float(z), float(w)
 
 
+_EYE3 = np.eye(3)
+
+
 @dataclass(frozen=True)
 class SE3:
     """A rigid transform ``dst_T_src`` in 3-D: ``p_dst = rotation @ p_src + translation``."""
@@ -244,12 +247,21 @@ class SE3:
     def __post_init__(self) -> None:
         r = np.asarray(self.rotation, dtype=np.float64)
         t = np.asarray(self.translation, dtype=np.float64).reshape(3)
-        if r.shape != (3, 3) or not np.all(np.isfinite(r)) or not np.all(np.isfinite(t)):
+        if r.shape != (3, 3) or not np.isfinite(r).all() or not np.isfinite(t).all():
             raise GeoError("invalid SE3: rotation must be a finite 3x3 and translation a finite 3-vector")
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        # Orthonormal with det +1; written out because np.allclose and np.linalg.det cost ~0.1 ms per pose.
+        if float(np.abs(r @ r.T - _EYE3).max()) > 1e-6 or float(np.dot(r[0], np.cross(r[1], r[2]))) < 0:
             raise GeoError("invalid SE3: rotation is not orthonormal", hint="normalize the quaternion")
         object.__setattr__(self, "rotation", r)
         object.__setattr__(self, "translation", t)
+
+    @classmethod
+    def _trusted(cls, rotation: FloatArray, translation: FloatArray) -> SE3:
+        """Build from parts already known to be valid (products and inverses of valid transforms)."""
+        out = object.__new__(cls)
+        object.__setattr__(out, "rotation", rotation)
+        object.__setattr__(out, "translation", translation)
+        return out
 
     @classmethod
     def from_quat(cls, translation: tuple[float, float, float], quat_xyzw: tuple[float, float, float, float]) -> SE3:
@@ -286,12 +298,12 @@ class SE3:
 
     def compose(self, other: SE3) -> SE3:
         """With self = a_T_b and other = b_T_c, returns a_T_c."""
-        return SE3(self.rotation @ other.rotation, self.rotation @ other.translation + self.translation)
+        return SE3._trusted(self.rotation @ other.rotation, self.rotation @ other.translation + self.translation)
 
     def inverse(self) -> SE3:
         """src_T_dst."""
         rt = self.rotation.T
-        return SE3(rt, -rt @ self.translation)
+        return SE3._trusted(rt, -rt @ self.translation)
 
     def apply(self, points: FloatArray) -> FloatArray:
         """Transform (N, 3) points."""

@@ -103,3 +103,16 @@ def test_se3_interpolate_endpoints_and_middle() -> None:
 def test_se3_rejects_non_rotation() -> None:
     with pytest.raises(GeoError):
         SE3(np.diag([1.0, 2.0, 1.0]), np.zeros(3))
+
+
+def test_tf_tree_static_chain() -> None:
+    from mapcheck.logs.poses import TfTree
+
+    tree = TfTree()
+    tree.add("base_link", "lidar_mount", 0, SE3(), static=True)
+    tree.add("lidar_mount", "lidar", 0, SE3.from_se2(SE2(1.0, 0.0, 0.5)), static=True)
+    tree.add("base_link", "camera", 0, SE3(), static=False)
+    assert tree.is_static_chain("base_link", "lidar")
+    assert tree.is_static_chain("lidar", "base_link")
+    assert not tree.is_static_chain("base_link", "camera")
+    assert not tree.is_static_chain("base_link", "nowhere")

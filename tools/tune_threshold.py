@@ -24,6 +24,7 @@ def main() -> None:
     ap.add_argument("pairs", nargs="+", help="LOG=MAP")
     ap.add_argument("--model", required=True)
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.5, 0.6, 0.7, 0.8, 0.9])
+    ap.add_argument("--write-config", type=Path, help="write a TOML config with [model] threshold = the best one")
     args = ap.parse_args()
     cfg = Config.default()
     pred = Predictor(args.model, threads=2)
@@ -45,6 +46,8 @@ def main() -> None:
         if mean > best_f1:
             best, best_f1 = t, mean
     print(f"best threshold {best} (mean F1 {best_f1:.3f})")
+    if args.write_config is not None:
+        args.write_config.write_text(f"[model]\nthreshold = {best}\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

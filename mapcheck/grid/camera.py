@@ -95,18 +95,23 @@ def integrate_ground_layer(world: WorldLayers, layer: GroundLayer, map_T_base: S
         if not ok.any():
             return False
         w = _weights(world.layers["semantics_n"][v0:v1, u0:u1], ok)
-        for name, k in SEMANTIC_CHANNELS:
+        keep = np.float32(1.0) - w
+        for name, k in SEMANTIC_CHANNELS:  # dst <- (1 - w) dst + w [class == k]
             dst = world.layers[name][v0:v1, u0:u1]
-            dst += w * ((warped == k).astype(np.float32) - dst)
+            cv2.multiply(dst, keep, dst=dst)
+            cv2.add(dst, w, dst=dst, mask=(warped == k).view(np.uint8))
         return True
     return False
 
 
 def _weights(count: AnyArray, ok: AnyArray) -> AnyArray:
     """Bump the counts of the ``ok`` cells (``count`` is a layer view); weights 1 / count there, 0 elsewhere."""
-    n = np.where(ok, np.minimum(count + np.float32(1.0), np.float32(MEAN_CAP)), count)
-    count[...] = n
-    return np.where(ok, np.float32(1.0) / np.maximum(n, np.float32(1.0)), np.float32(0.0)).astype(np.float32)
+    mask = ok.view(np.uint8)
+    bumped = np.minimum(count + np.float32(1.0), np.float32(MEAN_CAP))
+    np.copyto(count, bumped, where=ok)
+    w = np.zeros(count.shape, np.float32)
+    cv2.divide(1.0, bumped, dst=w)  # 1 / n with n >= 1
+    return np.asarray(cv2.bitwise_and(w, w, mask=mask))
 
 
 def _warp(src: AnyArray, m: FloatArray, dsize: tuple[int, int], interp: int) -> AnyArray:

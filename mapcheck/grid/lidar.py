@@ -199,7 +199,7 @@ class LidarIntegrator:
         pos = sample[sample > 0]
         if pos.shape[0] == 0:
             return
-        med = float(np.median(pos))
+        med = float(np.partition(pos, pos.shape[0] // 2)[pos.shape[0] // 2])  # the (upper) median; np.median is slower
         prev = self._intensity_ref.get(frame_id)
         ref = med if prev is None else (1 - self.p.intensity_ema) * prev + self.p.intensity_ema * med
         self._intensity_ref[frame_id] = ref

@@ -146,9 +146,12 @@ def ground_layer(msg: Any, name: str, log_ns: int) -> GroundLayer:
     data = np.asarray(msg.data, dtype=np.int8)
     if data.size != h * w:
         raise LogError(f"OccupancyGrid {name} has {data.size} cells, info says {h}x{w}")
-    cells = data.reshape(h, w).astype(np.float32)
-    values = np.where(cells < 0, np.float32(np.nan), cells / 100.0 if name == "markings" else cells)
+    cells = data.reshape(h, w)
+    values = cells.astype(np.float32)
+    if name == "markings":
+        values *= np.float32(0.01)
+    values[cells < 0] = np.nan
     return GroundLayer(
         stamp_ns(msg, log_ns), frame(msg.header.frame_id) or "map", name, float(info.resolution),
-        se3_from_pose(info.origin), values.astype(np.float32),
+        se3_from_pose(info.origin), values,
     )

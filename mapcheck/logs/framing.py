@@ -48,6 +48,7 @@ class _Framer:
         self.last_sweep_ns: int | None = None
         self.scale = 0.0
         self.extrinsic_warned = False
+        self.static_extrinsics: dict[str, SE3] = {}
 
     # -- inputs -----------------------------------------------------------------------------------------------
     def lidar(self, src: Any, raw: Any, msgtype: str, log_ns: int, start: int | None, end: int | None) -> None:
@@ -93,8 +94,16 @@ class _Framer:
         base = self.r.base_frame_id
         if sensor_frame in ("", base):
             return SE3(), "tf"
+        cached = self.static_extrinsics.get(sensor_frame)
+        if cached is not None:
+            return cached, "tf"
         T = self.tree.chain(base, sensor_frame)
         if T is not None:
+            if self.tree.is_static_chain(base, sensor_frame):
+                # /tf cannot override static edges: this extrinsic is final, and unless the pose itself comes
+                # from /tf, dynamic transforms are not needed any more (their deserialization is skipped).
+                self.static_extrinsics[sensor_frame] = T
+                self.r.dynamic_tf_needed = self.r.pose_kind == "tf"
             return T, "tf"
         if self.r.config_extrinsic is not None:
             return self.r.config_extrinsic, "config"

@@ -7,6 +7,7 @@ with a non-finite x, y or z (or one beyond ``MAX_RANGE_M``), and returns float32
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -37,7 +38,8 @@ def estimate_intensity_scale(intensity: Float32Array, datatype: str | None = Non
     finite = sample[np.isfinite(sample)]
     if finite.size == 0:
         return 1.0
-    high = float(np.percentile(finite, 99.9))
+    k = math.ceil(0.999 * (finite.size - 1))  # 99.9th percentile (upper rank); partition: ~5x faster
+    high = float(np.partition(finite, k)[k])
     for scale in INTENSITY_SCALES:
         if high <= scale * (1.0 + 1e-6):
             return scale

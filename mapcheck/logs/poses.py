@@ -53,6 +53,23 @@ class TfTree:
         back = self.chain(source, target, max_depth) if self._reaches(target, source) else None
         return None if back is None else back.inverse()
 
+    def is_static_chain(self, target: str, source: str) -> bool:
+        """True when ``source`` reaches ``target`` (either way round) through static edges only."""
+        for a, b in ((source, target), (target, source)):
+            node, ok = a, True
+            for _ in range(32):
+                edge = self.edges.get(node)
+                if edge is None:
+                    ok = False
+                    break
+                ok = ok and edge[3]
+                if edge[0] == b:
+                    if ok:
+                        return True
+                    break
+                node = edge[0]
+        return False
+
     def _reaches(self, frm: str, to: str) -> bool:
         node = frm
         for _ in range(32):

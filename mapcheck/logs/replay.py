@@ -101,6 +101,7 @@ class LogReplay:
         self.max_gap_ns = int(float(g("logs", "max_gap_s")) * 1e9)
         self.max_jump_m = float(g("logs", "max_pose_jump_m"))
         self.lookahead_ns = int(float(g("logs", "lookahead_s")) * 1e9)
+        self.dynamic_tf_needed = True  # set False by the framer once /tf can no longer change any output
         self.map_frame_id = str(g("logs", "map_frame"))
         self.base_frame_id = str(g("logs", "base_frame"))
         self.config_extrinsic = parse_extrinsic(str(g("logs", "lidar_extrinsic")))
@@ -186,6 +187,8 @@ class LogReplay:
         wanted = set(topic_role) - static
         for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, wanted, self._run_issues, start_log_ns):
             role = topic_role[topic]
+            if role == "tf" and not self.dynamic_tf_needed:
+                continue
             if role == "lidar":
                 yield role, (src, raw), msgtype, log_ns  # deserialized lazily by the caller
                 continue
@@ -259,6 +262,7 @@ class LogReplay:
         self.roles.require("lidar", self.where)
         self._need_pose()
         self._run_issues = IssueLog()
+        self.dynamic_tf_needed = True
         yield from run_frames(self, start_ns, end_ns, decode=True)
 
     def check(self) -> dict[str, int]:
@@ -271,6 +275,7 @@ class LogReplay:
             return {"frames": 0, "skipped": 0, "poses": n}
         if self.roles.topic("pose") is None:
             return {"frames": 0, "skipped": self.counts.get(str(self.roles.topic("lidar")), 0), "poses": 0}
+        self.dynamic_tf_needed = True
         n = sum(1 for _ in run_frames(self, None, None, decode=False))
         return {"frames": n, "skipped": self._run_issues.skipped_frames, "poses": -1}
 

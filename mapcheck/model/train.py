@@ -60,6 +60,9 @@ class TrainConfig:
     max_rotate_deg: float = 15.0
     channel_dropout_p: float = 0.1
     max_steps_per_epoch: int = 0  # 0 = whole training split each epoch
+    lr_schedule: str = "constant"  # constant | cosine (per step, from lr down to lr_min over all epochs)
+    lr_min: float = 1e-5
+    val_every: int = 1  # validate every k epochs, and always after the last one
     threshold: float = 0.5
     seed: int = 0
     threads: int = 2
@@ -73,6 +76,8 @@ class TrainConfig:
             raise ConfigError("train.lr must be > 0 and train.weight_decay >= 0")
         if self.split_by not in ("town", "log", "none"):
             raise ConfigError(f"train.split_by must be town, log or none, got {self.split_by!r}")
+        if self.lr_schedule not in ("constant", "cosine") or self.val_every < 1 or not self.lr_min >= 0:
+            raise ConfigError("train.lr_schedule must be constant or cosine, train.val_every >= 1, train.lr_min >= 0")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError(f"train.device must be cpu or cuda, got {self.device!r}")
         parse_heads(self.heads)
@@ -325,7 +330,9 @@ def train(
             batches = batches[: c.max_steps_per_epoch]
         model.train()
         sums: dict[str, float] = {}
-        for b in _loader(train_ds, batches, c.workers, device, channels_last):
+        for step, b in enumerate(_loader(train_ds, batches, c.workers, device, channels_last)):
+            for group in opt.param_groups:
+                group["lr"] = lr_at(c, epoch, step, len(batches))
             out = model(b["x"])
             loss, parts = joint_loss(out, b, weights)
             if not math.isfinite(parts["total"]):
@@ -340,20 +347,20 @@ def train(
             "steps": len(batches),
             **{f"loss_{k}": v / max(1, len(batches)) for k, v in sums.items()},
         }
-        if len(val_ds):
+        if len(val_ds) and (epoch % c.val_every == 0 or epoch == c.epochs):
             scores = pixel_scores(model, val_ds, c.batch_size, c.threshold, device, channels_last)
             rec.update({f"val_{k}": v for k, v in scores.items()})
         rec["seconds"] = time.perf_counter() - t0
         state["history"].append(rec)
         state["epoch"] = epoch
         f1 = rec.get("val_f1", -1.0)
-        improved = not len(val_ds) or f1 > state["best_f1"]
+        improved = not len(val_ds) or ("val_f1" in rec and f1 > state["best_f1"])
         if improved:
             state["best_f1"], state["best_epoch"] = f1, epoch
         say(
             f"epoch {epoch}/{c.epochs} loss {rec.get('loss_total', float('nan')):.4f}"
             + "".join(f" {k} {rec[f'loss_{k}']:.4f}" for k in ("seg", "dist", "dir") if f"loss_{k}" in rec)
-            + (f" val_f1 {f1:.3f} p {rec['val_precision']:.3f} r {rec['val_recall']:.3f}" if len(val_ds) else "")
+            + (f" val_f1 {f1:.3f} p {rec['val_precision']:.3f} r {rec['val_recall']:.3f}" if "val_f1" in rec else "")
             + f" ({rec['seconds']:.1f} s)"
         )
         metrics = _metrics(state, len(val_ds) > 0)
@@ -370,6 +377,15 @@ def train(
         write_text_atomic(m_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     metrics["seconds_this_run"] = time.perf_counter() - t_start
     return metrics
+
+
+def lr_at(c: TrainConfig, epoch: int, step: int, steps_per_epoch: int) -> float:
+    """The learning rate of ``step`` (0-based) in ``epoch`` (1-based): constant, or cosine from lr to lr_min."""
+    if c.lr_schedule == "constant":
+        return c.lr
+    total = max(1, c.epochs * steps_per_epoch)
+    done = min(total, (epoch - 1) * steps_per_epoch + step)
+    return c.lr_min + 0.5 * (c.lr - c.lr_min) * (1.0 + math.cos(math.pi * done / total))
 
 
 def _metrics(state: dict[str, Any], has_val: bool) -> dict[str, Any]:

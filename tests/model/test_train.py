@@ -120,3 +120,21 @@ def test_seg_bias_starts_at_weighted_prior() -> None:
     p = float(torch.sigmoid(m.heads["seg"].bias.detach()[0]))
     want = w.w_foreground * 0.001 / (w.w_foreground * 0.001 + w.w_background * 0.999)
     assert math.isclose(p, want, rel_tol=1e-5) and p < 0.1
+
+
+def test_cosine_schedule_runs_from_lr_to_lr_min() -> None:
+    from mapcheck.model.train import lr_at
+
+    c = TrainConfig(epochs=4, lr=1e-3, lr_min=1e-5, lr_schedule="cosine")
+    lrs = [lr_at(c, e, s, 10) for e in range(1, 5) for s in range(10)]
+    assert lrs[0] == pytest.approx(1e-3)
+    assert lrs[-1] == pytest.approx(1e-5, abs=2e-6)
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))
+    assert lr_at(TrainConfig(lr=3e-4), 3, 5, 10) == 3e-4  # constant by default
+
+
+def test_bad_schedule_is_a_config_error() -> None:
+    with pytest.raises(ConfigError):
+        TrainConfig(lr_schedule="step")
+    with pytest.raises(ConfigError):
+        TrainConfig(val_every=0)
