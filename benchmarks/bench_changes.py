@@ -1,10 +1,11 @@
 """Change detection against known truth on held-out simulated towns.
 
     .venv/bin/python benchmarks/bench_changes.py [--seeds 41 42 43 44 45] [--style irregular] [--model CKPT]
-        [--work DIR] [--duration 60] [--drives 2]
+        [--work DIR] [--duration 60] [--drives 2] [--near-radius 15] [--min-passes 2]
 
-Per seed: a town of a style not used in training, a stale map (moved / deleted / added lines), drives with two
-passes, `validate` at default settings, and a score against the truth (mapcheck.changes.score). Prints per seed
+Per seed: a town of a style not used in training, drives with two passes, a stale map (moved / deleted /
+added lines) whose changes lie where the drives passed at least twice (the issue's protocol), `validate` at
+default settings, and a score against the truth (mapcheck.changes.score). Prints per seed
 and pooled: changes found, unchanged lines flagged, moved-offset error, and the real-time factor.
 """
 
@@ -15,12 +16,24 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from mapcheck.changes.score import score_findings
+from mapcheck.logs.replay import open_log
 from mapcheck.pipeline import LogInput
 from mapcheck.sim.drive import DriveConfig, simulate_drive
 from mapcheck.sim.stale import make_stale_map
 from mapcheck.sim.synth import simulate_world
 from mapcheck.validate import validate
+
+
+def ego_trace(log: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) map x, y and (N,) seconds of a log's poses, one sample in 5."""
+    with open_log(str(log)) as r:
+        samples = list(r.iter_poses())[::5]
+    xy = np.array([s.map_T_base.translation[:2] for s in samples], dtype=np.float64).reshape(-1, 2)
+    t = np.array([s.stamp_ns * 1e-9 for s in samples], dtype=np.float64)
+    return xy, t - (t[0] if t.shape[0] else 0.0)
 
 
 def main() -> None:
@@ -32,6 +45,11 @@ def main() -> None:
     ap.add_argument("--work", default="build/bench_changes")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--drives", type=int, default=2)
+    ap.add_argument("--near-radius", type=float, default=15.0, help="a change's place is within this of a trace")
+    ap.add_argument("--min-passes", type=int, default=2, help="separate passes a change's place needs")
+    ap.add_argument("--moved", type=int, default=None)
+    ap.add_argument("--deleted", type=int, default=None)
+    ap.add_argument("--added", type=int, default=None)
     args = ap.parse_args()
     work = Path(args.work)
     pooled = {
@@ -47,13 +65,23 @@ def main() -> None:
         d = work / f"{args.style}_{seed}"
         if not (d / "world" / "map.osm").is_file():
             simulate_world(d / "world", seed, args.style, args.size, (49.0, 8.4))
-        truth = make_stale_map(d / "world" / "map.osm", d / "stale" / "map.osm", d / "truth.json", seed)
         logs = []
+        trace_xy, trace_t = [], []
         for k in range(args.drives):
             p = d / f"drive{k}.mcap"
             if not p.is_file():
                 simulate_drive(d / "world", p, DriveConfig(duration_s=args.duration, seed=seed * 10 + k, passes=2))
             logs.append(LogInput((p,)))
+            xy, t = ego_trace(p)
+            trace_xy.append(xy)
+            trace_t.append(t + 1e6 * k)  # drives count as separate passes
+        # The issue's protocol: changes at places the fleet passed at least twice (within near_radius_m).
+        truth = make_stale_map(
+            d / "world" / "map.osm", d / "stale" / "map.osm", d / "truth.json", seed,
+            moved=args.moved, deleted=args.deleted, added=args.added,
+            near_xy_m=np.concatenate(trace_xy), near_t_s=np.concatenate(trace_t),
+            near_radius_m=args.near_radius, min_passes=args.min_passes,
+        )
         t0 = time.perf_counter()
         res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, cache_dir=d / "cache")
         wall = time.perf_counter() - t0

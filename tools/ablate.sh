@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's three ablation tables as runs of the same training code at one reduced CPU budget (docs/results.md).
 #   tools/ablate.sh WORK_DIR [row...]     rows: SED S SE SD GM LI noELE noLI noGM noOCC noSEM noTH (default: all)
-# Needs the towns and dataset of tools/train_default.sh WORK_DIR sim dataset. Every row: 8 epochs, cosine lr
+# Needs the towns and dataset of tools/train_default.sh WORK_DIR sim dataset. Every row: 5 epochs, cosine lr
 # 1e-3 -> 1e-5, validation only after the last epoch (no epoch picking), threshold tuned on one log of each
 # validation town, then `mapcheck evaluate` on the held-out irregular towns. Results: WORK_DIR/ablate/<row>/.
 set -euo pipefail
@@ -10,7 +10,7 @@ shift || true
 ROWS=${*:-SED S SE SD GM LI noELE noLI noGM noOCC noSEM noTH}
 MC=${MAPCHECK:-.venv/bin/mapcheck}
 PY=${PYTHON:-.venv/bin/python}
-EPOCHS=${EPOCHS:-8}
+EPOCHS=${EPOCHS:-5}
 T="$WORK/towns"
 ALL="occupancy intensity elevation markings semantics_road semantics_sidewalk semantics_grass traffic_cos traffic_sin traffic_density"
 

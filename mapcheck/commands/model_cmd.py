@@ -125,9 +125,9 @@ def explain_cmd(
     """Draw the network's low/middle/high attention maps beside the input channels and the prediction."""
     import numpy as np
 
-    from mapcheck.commands.grid_cmd import NS, _frames, _log_start_ns, _open_replay, fuse_until
     from mapcheck.config import Config
     from mapcheck.errors import InputError
+    from mapcheck.grid.at_time import fuse_log_at
     from mapcheck.grid.fusion import Fuser
     from mapcheck.model.explain import explain, render_explanation
     from mapcheck.model.infer import Predictor
@@ -139,15 +139,7 @@ def explain_cmd(
     config = Config.load(config_path)
     fuser = Fuser(config=config)
     predictor = Predictor(model_path, threads=int(config.get("model", "threads")), channels=None, spec=None)
-    replay = _open_replay(list(logs), config, None)
-    try:
-        start = _log_start_ns(replay)
-        end = None if start is None else start + int(round(time_s * NS))
-        frame = fuse_until(_frames(replay, end), time_s, start, fuser)
-    finally:
-        close = getattr(replay, "close", None)
-        if callable(close):
-            close()
+    frame, _ = fuse_log_at(list(logs), time_s, config, fuser)
     if predictor.spec != frame.spec:
         from mapcheck.errors import ModelError
 

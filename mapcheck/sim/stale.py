@@ -168,6 +168,20 @@ def _near_node(osm: OsmEditor, lt: Any) -> int | None:
     return None
 
 
+PASS_GAP_S = 15.0
+
+
+def count_passes(trace_xy_m: FloatArray, trace_t_s: FloatArray | None, xy_m: FloatArray, radius_m: float) -> int:
+    """How many separate times a trace comes within ``radius_m`` of ``xy_m`` (1 at most without times)."""
+    inside = np.flatnonzero(np.linalg.norm(trace_xy_m - np.asarray(xy_m)[None, :2], axis=1) <= radius_m)
+    if inside.shape[0] == 0:
+        return 0
+    if trace_t_s is None:
+        return 1
+    t = np.sort(np.asarray(trace_t_s, dtype=np.float64)[inside])
+    return 1 + int(np.count_nonzero(np.diff(t) > PASS_GAP_S))
+
+
 def make_stale_map(
     map_path: str | Path,
     out_path: str | Path,
@@ -179,11 +193,15 @@ def make_stale_map(
     config: Config | None = None,
     near_xy_m: FloatArray | None = None,
     near_radius_m: float = 30.0,
+    near_t_s: FloatArray | None = None,
+    min_passes: int = 1,
 ) -> dict[str, Any]:
     """Write STALE.osm (+ projector yaml beside it) and TRUTH.json; returns the truth document.
 
     ``near_xy_m`` (N, 2), e.g. a drive's ego trace, restricts the changes to stop lines and approaches within
-    ``near_radius_m`` of those points (so a demo's drives see its changes).
+    ``near_radius_m`` of those points (so a demo's drives see its changes). With ``near_t_s`` (N,), the trace's
+    times, a place also needs ``min_passes`` separate passes (visits more than PASS_GAP_S apart; give each
+    drive its own time range so that drives count apart).
     """
     src = Path(map_path)
     hd = load_map(src, config, tolerant=True)
@@ -193,7 +211,7 @@ def make_stale_map(
     def near(xy: FloatArray) -> bool:
         if near_xy_m is None:
             return True
-        return bool(np.min(np.linalg.norm(np.asarray(near_xy_m)[:, :2] - xy, axis=1)) <= near_radius_m)
+        return count_passes(np.asarray(near_xy_m)[:, :2], near_t_s, xy, near_radius_m) >= min_passes
 
     all_ids = sorted(sid for sid in hd.stop_lines if sid in osm.ways)
     ids = [sid for sid in all_ids if near(hd.stop_lines[sid].midpoint_m)]

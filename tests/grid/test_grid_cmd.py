@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from mapcheck.cli import main
-from mapcheck.commands import grid_cmd
 from mapcheck.geo import SE2, MapFrame
+from mapcheck.grid import at_time
 from mapcheck.grid.fusion import CHANNELS, Fuser
 from mapcheck.grid.synthetic import Box, Paint, make_frame, tracks_of
 from mapcheck.logs.types import PoseSample, SensorFrame
@@ -52,7 +52,7 @@ class FakeReplay:
 @pytest.fixture
 def fake(monkeypatch):
     rep = FakeReplay(_frames())
-    monkeypatch.setattr(grid_cmd, "_open_replay", lambda paths, config, map_frame=None: rep)
+    monkeypatch.setattr(at_time, "open_replay", lambda paths, config, map_frame=None: rep)
     return rep
 
 
@@ -183,7 +183,7 @@ def test_all_sweeps_skipped_names_the_replay_reason(monkeypatch, log_path, tmp_p
         skipped_frames: int = 1
 
     rep = FakeReplay([], issues=[Issue("sweep at 12.0 s has no pose"), Issue("sweep at 12.1 s has no pose")])
-    monkeypatch.setattr(grid_cmd, "_open_replay", lambda paths, config, map_frame=None: rep)
+    monkeypatch.setattr(at_time, "open_replay", lambda paths, config, map_frame=None: rep)
     assert main(["grid", str(log_path), "--time", "1", "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err
     assert "2 sweep(s) skipped" in err and "has no pose" in err and "Traceback" not in err

@@ -157,8 +157,8 @@ def test_explain_command(town: Path, monkeypatch: pytest.MonkeyPatch, capsys: py
     import cv2
     import torch
 
-    from mapcheck.commands import grid_cmd
     from mapcheck.config import Config
+    from mapcheck.grid import at_time
     from mapcheck.grid.fusion import CHANNELS, spec_from_config
     from mapcheck.model.checkpoint import save_checkpoint
     from mapcheck.model.unet import build_model
@@ -169,7 +169,7 @@ def test_explain_command(town: Path, monkeypatch: pytest.MonkeyPatch, capsys: py
         )
         for i in range(4)
     ]
-    monkeypatch.setattr(grid_cmd, "_open_replay", lambda paths, config, map_frame=None: FakeReplay(frames))
+    monkeypatch.setattr(at_time, "open_replay", lambda paths, config, map_frame=None: FakeReplay(frames))
     torch.manual_seed(0)
     spec = spec_from_config(Config.default())
     save_checkpoint(town / "ck", build_model(len(CHANNELS), "tiny").eval(), channels=CHANNELS, spec=spec)

@@ -193,3 +193,15 @@ def test_refuses_entities(tmp_path: Path) -> None:
     p.write_text('<?xml version="1.0"?><!DOCTYPE osm [<!ENTITY a "aaaa">]><osm>&a;</osm>')
     with pytest.raises(MapError):
         parse_osm_tree(p)
+
+
+def test_count_passes_separates_visits_by_time() -> None:
+    from mapcheck.sim.stale import count_passes
+
+    # A trace that goes past (0, 0), away for 60 s, and back: two passes; without times, one.
+    t = np.arange(0.0, 100.0, 1.0)
+    x = np.where(t < 50, t - 10.0, 90.0 - t)
+    xy = np.column_stack([x, np.zeros_like(x)])
+    assert count_passes(xy, t, np.array([0.0, 0.0]), 5.0) == 2
+    assert count_passes(xy, None, np.array([0.0, 0.0]), 5.0) == 1
+    assert count_passes(xy, t, np.array([0.0, 50.0]), 5.0) == 0
