@@ -1,10 +1,10 @@
-"""A simulated drive: the ego's route planner, pose/GNSS/tracking sensor models, and the tick loop writing the log.
+"""A simulated drive: the ego on its planned route in traffic, its sensors, and the tick loop writing the log.
 
-The ego routes over lanelet successors towards controlled approaches (``passes`` times through one focus
-intersection, each time from the next approach, then on to the nearest unvisited controlled intersections) and
-is stepped with the traffic by the same rules (IDM, stop lines, lights), its acceleration clipped to
-``DriveConfig.accel_limit_mps2``. Every tick (``tick_hz``) writes the localized pose; lidar, tracks and GNSS come
-every ``tick_hz / 10`` ticks, camera layers every ``tick_hz / camera_hz``; all stamps are tick times.
+The ego follows ``RoutePlanner`` (``mapcheck.sim.route``) and is stepped with the traffic (``mapcheck.sim.traffic``)
+by the same rules (IDM, stop lines, lights), its acceleration clipped to ``DriveConfig.accel_limit_mps2``. Every
+tick (``tick_hz``) writes the localized pose (drift from ``mapcheck.sim.tracking``); lidar, tracks (``Tracker``)
+and GNSS come every ``tick_hz / lidar_hz`` ticks, camera layers every ``tick_hz / camera_hz``; all stamps are
+tick times. ``SceneWindow`` keeps the static scene around the ego.
 """
 
 from __future__ import annotations
@@ -16,15 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mapcheck.errors import ConfigError, MapError
+from mapcheck.errors import ConfigError
 from mapcheck.geo import SE3
 from mapcheck.hdmap.model import HDMap
-from mapcheck.logs.types import GnssFix, PoseSample, TrackedObjects
+from mapcheck.logs.types import GnssFix, PoseSample
 from mapcheck.logs.writer import LogWriter
 from mapcheck.sim.camera import Camera, CameraConfig
+from mapcheck.sim.lanes import LaneGraph, LanePath
 from mapcheck.sim.lidar import Lidar, LidarConfig, Obstacles, ground_height
+from mapcheck.sim.route import RoutePlanner
 from mapcheck.sim.scene import Material, Scene
-from mapcheck.sim.traffic import LaneGraph, LanePath, TrafficSim, Vehicle
+from mapcheck.sim.tracking import _OU, Tracker
+from mapcheck.sim.traffic import TrafficSim, Vehicle
 from mapcheck.typing import FloatArray
 
 EGO_REAR_AXLE_M = 1.4  # base_link (rear axle) behind the ego's box centre
@@ -98,175 +101,6 @@ class DriveSummary:
     def to_json(self) -> dict[str, object]:
         """Facts for ``--json`` (without the trace)."""
         return {k: v for k, v in self.__dict__.items() if k != "ego_trace"}
-
-
-class RoutePlanner:
-    """Extends the ego's path: through the focus intersection ``passes`` times, then controlled ones nearby.
-
-    On an open map (lanelet chains that end) the route ends where it must, the drive stops there and a new
-    segment starts upstream of the next target: this is how passes from other approaches are reached when no
-    lane route links them. ``segments`` counts the starts.
-    """
-
-    def __init__(self, graph: LaneGraph, rng: np.random.Generator, passes: int) -> None:
-        if not graph.centerlines:
-            raise MapError("the map has no road lanelets to drive on", hint="pass a map with road lanelets")
-        self.graph = graph
-        self.rng = rng
-        self.approaches: dict[str, list[int]] = {}
-        for lid, c in sorted(graph.controls.items()):
-            self.approaches.setdefault(c.intersection_id, []).append(lid)
-        self.live = _reaching(graph, set(graph.controls))  # lanelets from which some stop line can be reached
-        self.focus = ""
-        self.plan: list[int] = []
-        if self.approaches:
-            names = sorted(self.approaches, key=lambda k: (-len(self.approaches[k]), k))
-            top = [n for n in names if len(self.approaches[n]) == len(self.approaches[names[0]])]
-            self.focus = top[int(rng.integers(len(top)))]
-            order = list(self.approaches[self.focus])
-            rng.shuffle(order)
-            self.plan = [order[i % len(order)] for i in range(passes)]
-        self.visited: set[str] = set()
-        self.segments = 0
-        self.focus_stop_lines = {graph.controls[lid].stop_line_id for lid in self.approaches.get(self.focus, [])}
-
-    def _pick(self, options: list[int] | tuple[int, ...]) -> int:
-        return options[int(self.rng.integers(len(options)))]
-
-    def start(self) -> LanePath:
-        """A new segment: a path starting 60-150 m upstream of the next target approach."""
-        self.segments += 1
-        if self.plan:
-            target: int | None = self.plan.pop(0)
-        else:
-            unvisited = [lid for iid, lids in self.approaches.items() if iid not in self.visited for lid in lids]
-            everyone = [lid for lids in self.approaches.values() for lid in lids]
-            pool = unvisited or everyone
-            target = self._pick(pool) if pool else None
-        lid = target if target is not None else self._pick(sorted(self.graph.centerlines))
-        chain = [lid]
-        run = self.graph.lengths[lid]
-        while run < 60.0 + 90.0 * float(self.rng.random()):
-            pred = [p for p in self.graph.predecessors.get(chain[-1], ()) if p not in chain]
-            if not pred:
-                break
-            chain.append(self._pick(pred))
-            run += self.graph.lengths[chain[-1]]
-        chain.reverse()
-        path = LanePath(self.graph, chain[0])
-        for c in chain[1:]:
-            path.extend(c)
-        self._through(path)
-        return path
-
-    def _through(self, path: LanePath) -> None:
-        """Mark a reached approach visited and continue one lanelet (towards more stop lines if possible)."""
-        ctrl = self.graph.controls.get(path.lanelets[-1])
-        if ctrl is not None:
-            self.visited.add(ctrl.intersection_id)
-        succ = self.graph.successors.get(path.lanelets[-1], ())
-        if not succ:
-            path.closed = True
-            return
-        live = [s for s in succ if s in self.live or s in self.graph.controls]
-        path.extend(self._pick(live or list(succ)))
-
-    def extend(self, path: LanePath) -> None:
-        """Append the route to the next target; close the path where no lane route goes on."""
-        if path.closed:
-            return
-        last = path.lanelets[-1]
-        route: list[int] | None = None
-        if self.plan:
-            route = self.graph.shortest_path(last, {self.plan[0]})
-            if route is None:  # the next pass needs a new segment: end this one a lanelet later
-                self._through(path)
-                path.closed = True
-                return
-            self.plan.pop(0)
-        elif self.approaches:
-            goals = {lid for iid, lids in self.approaches.items() if iid not in self.visited for lid in lids}
-            route = self.graph.shortest_path(last, goals) if goals else None
-            if route is None:
-                route = self.graph.shortest_path(last, {lid for lids in self.approaches.values() for lid in lids})
-        if route is None:
-            self._through(path)  # wander on
-            return
-        for lid in route[1:]:
-            path.extend(lid)
-        self._through(path)
-
-
-def _reaching(graph: LaneGraph, goals: set[int]) -> set[int]:
-    """Lanelets from which some goal is reachable in one or more steps."""
-    seen: set[int] = set()
-    stack = [p for g in goals for p in graph.predecessors.get(g, ())]
-    while stack:
-        u = stack.pop()
-        if u in seen:
-            continue
-        seen.add(u)
-        stack.extend(graph.predecessors.get(u, ()))
-    return seen
-
-
-class _OU:
-    """A smooth zero-mean random process (Ornstein-Uhlenbeck) with stationary std ``sigma``."""
-
-    def __init__(self, rng: np.random.Generator, sigma: FloatArray, tau_s: float, dt: float) -> None:
-        self.rng, self.sigma = rng, np.asarray(sigma, dtype=np.float64)
-        self.phi = math.exp(-dt / tau_s)
-        self.value = rng.normal(0.0, 1.0, self.sigma.shape) * self.sigma
-
-    def step(self) -> FloatArray:
-        self.value = self.phi * self.value + math.sqrt(1 - self.phi**2) * self.sigma * self.rng.normal(
-            0.0, 1.0, self.sigma.shape)
-        return self.value
-
-
-class Tracker:
-    """Tracked objects as a perception stack reports them.
-
-    Range-limited, lidar-visible (``min_points`` returns), with misses, noise and id switches (a new id after a
-    switch or after more than ``lost_after_s`` unseen).
-    """
-
-    def __init__(self, rng: np.random.Generator, range_m: float, miss: float, id_switch: float,
-                 lost_after_s: float = 1.0, min_points: int = 3) -> None:
-        self.rng, self.range_m, self.miss, self.id_switch = rng, range_m, miss, id_switch
-        self.lost_after_s, self.min_points = lost_after_s, min_points
-        self._ids: dict[int, tuple[int, float]] = {}  # agent -> (track id, last seen s)
-        self._next = 1
-
-    def observe(self, stamp_ns: int, t_s: float, ego_xy: FloatArray, agents: FloatArray, agent_ids: list[int],
-                labels: list[int], hits: FloatArray) -> TrackedObjects:
-        """``agents`` (N, 7) rows x, y, yaw, vx, vy, length, width; ``hits`` lidar returns per agent."""
-        n = len(agent_ids)
-        r = np.hypot(agents[:, 0] - ego_xy[0], agents[:, 1] - ego_xy[1]) if n else np.zeros(0)
-        u = self.rng.random(n)
-        det = (r <= self.range_m) & (hits >= self.min_points) & (u >= self.miss)
-        tid, keep = [], np.flatnonzero(det)
-        for i in keep:
-            aid = agent_ids[i]
-            prev = self._ids.get(aid)
-            if prev is None or t_s - prev[1] > self.lost_after_s or self.rng.random() < self.id_switch:
-                prev = (self._next, t_s)
-                self._next += 1
-            self._ids[aid] = (prev[0], t_s)
-            tid.append(prev[0])
-        a = agents[keep]
-        m = len(keep)
-        sig = 0.1 + 0.005 * r[keep]
-        return TrackedObjects(
-            stamp_ns=int(stamp_ns),
-            frame_id="map",
-            track_id=np.array(tid, np.int64),
-            label=np.array([labels[i] for i in keep], np.uint8),
-            xy_m=a[:, :2] + self.rng.normal(0.0, 1.0, (m, 2)) * sig[:, None],
-            yaw_rad=a[:, 2] + self.rng.normal(0.0, 0.05, m),
-            velocity_mps=a[:, 3:5] + self.rng.normal(0.0, 0.2, (m, 2)),
-            size_m=a[:, 5:7] * (1.0 + self.rng.normal(0.0, 0.05, (m, 2))),
-        )
 
 
 def _place(ego: Vehicle, path: LanePath, cfg: DriveConfig) -> None:

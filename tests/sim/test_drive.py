@@ -11,10 +11,13 @@ import pytest
 
 from mapcheck.hdmap.model import HDMap
 from mapcheck.sim.camera import CameraConfig
-from mapcheck.sim.drive import EGO_REAR_AXLE_M, DriveConfig, DriveSummary, RoutePlanner, Tracker, drive
+from mapcheck.sim.drive import EGO_REAR_AXLE_M, DriveConfig, DriveSummary, drive
+from mapcheck.sim.lanes import LaneGraph
 from mapcheck.sim.lidar import LidarConfig
+from mapcheck.sim.route import RoutePlanner
 from mapcheck.sim.scene import Scene
-from mapcheck.sim.traffic import LaneGraph, TrafficSim
+from mapcheck.sim.tracking import Tracker
+from mapcheck.sim.traffic import TrafficSim
 from tests.sim.test_drive_fixture import grid_town, town_scene
 
 # coarse sensors: these tests are about motion, not sensing
@@ -175,7 +178,8 @@ def test_open_map_ends_segments_and_restarts(tmp_path: Path) -> None:
 
 
 def test_vehicles_yield_to_pedestrians_in_their_lane() -> None:
-    from mapcheck.sim.traffic import LanePath, Pedestrian, Vehicle
+    from mapcheck.sim.lanes import LanePath
+    from mapcheck.sim.traffic import Pedestrian, Vehicle
 
     m, _ = town()
     graph = LaneGraph.from_map(m)
@@ -197,7 +201,8 @@ def test_vehicles_yield_to_pedestrians_in_their_lane() -> None:
 
 
 def test_vehicles_wait_for_crossing_traffic_inside_junctions() -> None:
-    from mapcheck.sim.traffic import LanePath, Vehicle
+    from mapcheck.sim.lanes import LanePath
+    from mapcheck.sim.traffic import Vehicle
 
     graph = LaneGraph.from_map(grid_town(3, 3, spacing_m=70.0, min_approaches=5))  # uncontrolled junctions
     assert not graph.controls and graph.conflicts
