@@ -31,8 +31,9 @@ from mapcheck.grid.fusion import Fuser, GridFrame
 from mapcheck.hdmap import HDMap
 from mapcheck.io import atomic_dir
 from mapcheck.lines import Segment, mask_to_segments
+from mapcheck.typing import FloatArray
 
-CACHE_VERSION = "3"
+CACHE_VERSION = "4"
 
 
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
@@ -76,6 +77,7 @@ class LogResult:
     stages_s: dict[str, float] = field(default_factory=dict)
     log_duration_s: float = 0.0
     cached: bool = False
+    ego_trace: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) t_s, x_m, y_m per sweep
 
 
 def snapshot_png(grid: GridFrame, prob: np.ndarray, detections_ego: Sequence[Segment]) -> bytes:
@@ -115,6 +117,7 @@ class ReplayStats:
     stages_s: dict[str, float] = field(default_factory=lambda: {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0})
     frames: int = 0
     stopped: dict[int, tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
+    ego_trace: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, x_m, y_m) of every sweep
 
 
 STOPPED_MPS = 0.5
@@ -196,6 +199,8 @@ def iter_predictions(
         for frame in replay.frames():
             fuser.update(frame)
             stats.frames += 1
+            xyz = frame.map_T_base.translation
+            stats.ego_trace.append((frame.stamp_ns * 1e-9, float(xyz[0]), float(xyz[1])))
             if start_ns is None:
                 start_ns = frame.stamp_ns
                 next_ns = frame.stamp_ns + period_ns
@@ -248,7 +253,8 @@ def process_log(
         stats.stages_s["lines"] += time.perf_counter() - t0
     stages = dict(stats.stages_s)
     stages["total"] = time.perf_counter() - t_all
-    return LogResult(log.name, log.sha256(), frames, snaps, stats.issues, stages, stats.duration_s)
+    trace = np.asarray(stats.ego_trace, dtype=np.float64).reshape(-1, 3)
+    return LogResult(log.name, log.sha256(), frames, snaps, stats.issues, stages, stats.duration_s, ego_trace=trace)
 
 
 # ---------------------------------------------------------------- cache
@@ -286,6 +292,7 @@ def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
                 }
                 for f in res.frames
             ],
+            "ego_trace": np.round(res.ego_trace, 3).tolist(),
         }
         (tmp / "result.json").write_text(json.dumps(doc), encoding="utf-8")
         snap_dir = tmp / "snapshots"
@@ -314,6 +321,7 @@ def load_cached(cache_dir: Path, key: str) -> LogResult | None:
             )
             for f in doc["frames"]
         ]
+        trace = np.asarray(doc.get("ego_trace", []), dtype=np.float64).reshape(-1, 3)
     except (OSError, ValueError, KeyError, TypeError):
         return None
     snaps = {int(q.stem): q for q in sorted((cache_dir / key / "snapshots").glob("*.png"))}
@@ -326,6 +334,7 @@ def load_cached(cache_dir: Path, key: str) -> LogResult | None:
         dict(doc["stages_s"]),
         float(doc["log_duration_s"]),
         cached=True,
+        ego_trace=trace,
     )
 
 
@@ -388,6 +397,7 @@ def accumulate(hdmap: HDMap, spec: Any, results: Sequence[LogResult], config: Co
     )
     for res in sorted(results, key=lambda r: (r.log, r.sha256)):
         acc.add_frames(res.frames)
+        acc.add_ego_trace(res.log, res.ego_trace)
     return acc
 
 

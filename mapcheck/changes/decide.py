@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +44,10 @@ class DecisionParams:
     pair_radius_m: float = 8.0
     min_cluster_frames: int = 2
     min_traffic_stops: int = 2  # frames with traffic waiting at an undetected line that keep it from "missing"
+    drive_through_mps: float = 2.5  # the ego crossed a sign-controlled line never slower than this: it did not stop
+    p_through_present: float = 0.05  # P(the ego drives through without stopping | the stop line is there)
+    p_through_absent: float = 0.8  # P(... | there is no stop line)
+    max_through_evidence: int = 2  # drive-throughs counted at most (they are not independent of the route)
 
 
 @dataclass(frozen=True)
@@ -81,12 +86,15 @@ def _loglik(bins: Sequence[int], detected: Sequence[bool], rate: Sequence[float]
     return out
 
 
-def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates, worn: bool = True) -> float:
+def posterior(
+    bins: Sequence[int], detected: Sequence[bool], rates: DetectionRates, worn: bool = True, extra_llr: float = 0.0
+) -> float:
     """P(paint present | per-frame detections) with an even prior.
 
     "Present" is a mixture: worn paint (``rates.faint_fraction`` of lines) is detected at
     ``rates.faint_recall_factor`` times the bin's recall, so a rarely detected line reads as worn, not gone.
     ``worn=False`` drops that component (for candidate new lines, where rare detections are more likely noise).
+    ``extra_llr`` adds independent evidence (log-likelihood ratio present : absent), e.g. the ego's behaviour.
     """
     faint = [r * rates.faint_recall_factor for r in rates.recall]
     l_full = _loglik(bins, detected, rates.recall)
@@ -95,7 +103,7 @@ def posterior(bins: Sequence[int], detected: Sequence[bool], rates: DetectionRat
     w = rates.faint_fraction if worn else 0.0
     m = max(l_full, l_faint)
     l_present = m + math.log(max((1 - w) * math.exp(l_full - m) + w * math.exp(l_faint - m), 1e-300))
-    llr = max(-50.0, min(50.0, l_present - l_absent))
+    llr = max(-50.0, min(50.0, l_present - l_absent + extra_llr))
     return 1.0 / (1.0 + math.exp(-llr))
 
 
@@ -155,7 +163,9 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
     )
     if len(obs) < p.min_observations:
         return replace(base, note="too few observations")
-    p_here = posterior(bins, here, rates)
+    throughs = _drive_throughs(sid, acc, p)
+    through_llr = min(throughs, p.max_through_evidence) * math.log(p.p_through_present / p.p_through_absent)
+    p_here = posterior(bins, here, rates, extra_llr=through_llr)
     if away:
         perps = np.array([_perp_at_centre(o) for o in away])
         med = float(np.median(perps))
@@ -201,13 +211,29 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             )
         misses = [o for o in obs if not o.matched]
         misses.sort(key=lambda o: o.range_m)
+        note = f"the ego drove over it {throughs} time(s) without stopping" if throughs else ""
         return replace(
             base,
             finding="missing",
             confidence=1.0 - p_here,
             decisive_frames=tuple((o.log, o.stamp_ns) for o in misses[:3]),
+            note=note,
         )
     return replace(base, confidence=max(p_here, 1 - p_here), note="inconclusive")
+
+
+def signal_controlled(hdmap: Any, sid: int) -> bool:
+    """True when a traffic light governs the line (driving over it on green says nothing about the paint)."""
+    sl = hdmap.stop_lines[sid]
+    regs = hdmap.regulatory_elements
+    return any(r in regs and regs[r].subtype == "traffic_light" for r in sl.regulatory_element_ids)
+
+
+def _drive_throughs(sid: int, acc: EvidenceAccumulator, p: DecisionParams) -> int:
+    """How often the ego drove over a line that is not signal-controlled without slowing below drive_through_mps."""
+    if signal_controlled(acc.hdmap, sid):
+        return 0
+    return sum(1 for c in acc.crossings.get(sid, []) if c.min_speed_mps > p.drive_through_mps)
 
 
 def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:

@@ -103,6 +103,48 @@ class Candidate:
     score: float
 
 
+@dataclass(frozen=True)
+class Crossing:
+    """The ego drove over a map stop line in its direction; ``min_speed_mps`` over the approach before it."""
+
+    log: str
+    stamp_ns: int
+    min_speed_mps: float
+
+
+APPROACH_M = 15.0  # the stretch before a line over which a stop would show
+
+
+def line_crossings(trace: FloatArray, seg: FloatArray, heading_rad: float) -> list[tuple[float, float]]:
+    """(t_s, min speed over the APPROACH_M before) for each time ``trace`` (N, 3: t_s, x_m, y_m) crosses ``seg``.
+
+    Only crossings along ``heading_rad`` (within 45 degrees) and within the line's span count; a step longer
+    than 5 m (a pose jump) is no crossing.
+    """
+    if trace.shape[0] < 2 or not math.isfinite(heading_rad):
+        return []
+    h = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    length = float(np.hypot(*(seg[1] - seg[0])))
+    u = (seg[1] - seg[0]) / max(length, 1e-9)
+    rel = trace[:, 1:3] - seg.mean(axis=0)
+    ahead, side = rel @ h, rel @ u
+    step = np.diff(trace[:, 1:3], axis=0)
+    step_m = np.hypot(step[:, 0], step[:, 1])
+    dt = np.maximum(np.diff(trace[:, 0]), 1e-3)
+    speed = step_m / dt
+    half = 0.5 * length + 0.5
+    idx = np.flatnonzero((ahead[:-1] < 0) & (ahead[1:] >= 0) & (np.abs(side[1:]) <= half) & (step_m < 5.0))
+    out = []
+    for i in idx.tolist():
+        if float(step[i] @ h) < 0.7 * float(step_m[i]):
+            continue
+        j = i
+        while j > 0 and ahead[j - 1] >= -APPROACH_M and ahead[j - 1] < ahead[j] + 0.5 and step_m[j - 1] < 5.0:
+            j -= 1
+        out.append((float(trace[i + 1, 0]), float(speed[j : i + 1].min())))
+    return out
+
+
 @dataclass
 class EvidenceAccumulator:
     """Accumulates observations per map stop line and unmatched detections across frames and logs."""
@@ -115,6 +157,7 @@ class EvidenceAccumulator:
     observations: dict[int, list[Observation]] = field(default_factory=dict)
     candidates: list[Candidate] = field(default_factory=list)
     poses: list[tuple[str, int, SE2]] = field(default_factory=list)
+    crossings: dict[int, list[Crossing]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._ids = sorted(self.hdmap.stop_lines)
@@ -123,6 +166,7 @@ class EvidenceAccumulator:
         ).reshape(-1, 2, 2)
         for i in self._ids:
             self.observations.setdefault(i, [])
+            self.crossings.setdefault(i, [])
 
     def in_view(self, segs_map: FloatArray, map_T_ego: SE2) -> tuple[np.ndarray, FloatArray]:
         """(N,) mask of (N, 2, 2) map-frame segments inside the reliable field of view, and their ranges."""
@@ -192,6 +236,18 @@ class EvidenceAccumulator:
             if -10.0 <= ahead <= -0.5 and abs(float(rel @ u)) <= half and math.cos(yaw - sl.heading_rad) > 0.87:
                 return True
         return False
+
+    def add_ego_trace(self, log: str, trace: FloatArray) -> None:
+        """Record where the ego (N, 3: t_s, x_m, y_m, every sweep) drove over map stop lines, and how fast."""
+        if trace.shape[0] < 2:
+            return
+        lo, hi = trace[:, 1:3].min(axis=0) - APPROACH_M, trace[:, 1:3].max(axis=0) + APPROACH_M
+        for k, sid in enumerate(self._ids):
+            seg = self._map_segs[k]
+            if np.any(seg.min(axis=0) > hi) or np.any(seg.max(axis=0) < lo):
+                continue
+            for t_s, v in line_crossings(trace, seg, self.hdmap.stop_lines[sid].heading_rad):
+                self.crossings[sid].append(Crossing(log, int(round(t_s * 1e9)), v))
 
     def add_frames(self, frames: Sequence[FrameDetections]) -> None:
         """Integrate many frames in order."""

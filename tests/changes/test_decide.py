@@ -129,3 +129,52 @@ def test_traffic_waiting_at_an_undetected_line_keeps_it_from_missing(scene: tupl
     acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
     acc.add_frames([FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, wrong_way) for f in plain])
     assert next(f for f in decide(acc) if f.stop_line_id == ids["stop0"]).finding == "missing"
+
+
+def _ego_trace(speed_mps: float, stop_at_x: float | None = None) -> np.ndarray:
+    """(N, 3) t_s, x_m, y_m at 10 Hz: eastbound in the right lane from x=-40 to x=20, optionally stopping 2 s."""
+    t, x, rows = 0.0, -40.0, []
+    stopped = 0.0
+    while x < 20.0:
+        rows.append((t, x, -1.75))
+        if stop_at_x is not None and x >= stop_at_x and stopped < 2.0:
+            stopped += 0.1
+        else:
+            x += speed_mps * 0.1
+        t += 0.1
+    return np.array(rows)
+
+
+def test_line_crossings_count_direction_span_and_stops(scene: tuple[object, dict[str, int]]) -> None:
+    from mapcheck.changes.evidence import line_crossings
+
+    hdmap, ids = scene
+    seg = hdmap.stop_lines[ids["stop0"]].xy_m[[0, -1]]  # type: ignore[attr-defined]
+    heading = hdmap.stop_lines[ids["stop0"]].heading_rad  # type: ignore[attr-defined]
+    fast = line_crossings(_ego_trace(8.0), seg, heading)
+    assert len(fast) == 1 and fast[0][1] == pytest.approx(8.0, abs=0.1)
+    stop = line_crossings(_ego_trace(8.0, stop_at_x=-9.5), seg, heading)
+    assert len(stop) == 1 and stop[0][1] < 0.1
+    backwards = _ego_trace(8.0)[::-1].copy()
+    backwards[:, 0] = np.arange(len(backwards)) * 0.1
+    assert line_crossings(backwards, seg, heading) == []  # against the line's direction
+    aside = _ego_trace(8.0)
+    aside[:, 2] = 6.0  # the opposite carriageway, outside the line's span
+    assert line_crossings(aside, seg, heading) == []
+
+
+def test_driving_through_a_sign_line_without_stopping_says_it_is_gone(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    weak = DetectionRates(recall=(0.3,) * 5, precision=(0.9,) * 5)
+    plain = [f for f in _frames([], seed=5, passes=1) if f.map_T_ego.yaw_rad == 0.0][10:16]  # 6 eastbound frames
+    results = {}
+    for name, trace in (("frames only", None), ("drove through", _ego_trace(8.0)), ("stopped", _ego_trace(8.0, -9.5))):
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(plain)
+        if trace is not None:
+            acc.add_ego_trace("log0", trace)
+        results[name] = next(f for f in decide(acc, weak) if f.stop_line_id == ids["stop0"])
+    assert results["frames only"].finding == "unobserved"  # a few misses of a weak detector: worn paint?
+    assert results["stopped"].finding == "unobserved"
+    gone = results["drove through"]
+    assert gone.finding == "missing" and "without stopping" in gone.note
