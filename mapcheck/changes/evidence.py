@@ -4,7 +4,9 @@ Per frame, every map stop line inside the reliable field of view (all of it insi
 point within ``max_range_m`` of the ego) is an *observation* in its range bin. Detections are associated to
 the observed lines with Algorithm 1 (``mapcheck.associate``) with a search margin wide enough to catch moved
 lines; a match records the signed perpendicular and along-line offsets and the signed angle. Detections
-left unmatched are kept as candidates for new lines. Memory grows with observations, not with log length
+left unmatched are kept as candidates for new lines. From the ego's trace (every sweep) it records where the
+ego drove over a map line in the line's direction and its lowest speed over the ``APPROACH_M`` before it.
+Memory grows with observations, not with log length
 of sweeps: one record per inference frame.
 """
 
