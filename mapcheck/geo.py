@@ -266,7 +266,10 @@ class SE3:
     @classmethod
     def from_quat(cls, translation: tuple[float, float, float], quat_xyzw: tuple[float, float, float, float]) -> SE3:
         """From a translation and a quaternion (x, y, z, w)."""
-        return cls(quat_to_matrix(*quat_xyzw), np.asarray(translation, dtype=np.float64))
+        t = np.asarray(translation, dtype=np.float64).reshape(3)
+        if not np.isfinite(t).all():
+            raise GeoError("invalid SE3: translation must be a finite 3-vector")
+        return cls._trusted(quat_to_matrix(*quat_xyzw), t)  # a normalized quaternion's matrix is orthonormal
 
     @classmethod
     def from_se2(cls, pose: SE2, z_m: float = 0.0) -> SE3:
