@@ -13,8 +13,8 @@ becomes "new". A line that would be "missing" but at which traffic was seen wait
 paint, not a removed line). The ego's own driving is evidence too: each time it drove over a line that no
 traffic light governs without slowing below ``drive_through_mps`` over the approach, the likelihood ratio
 present : absent is multiplied by ``p_through_present / p_through_absent`` (at most ``max_through_evidence``
-times), so a never-detected sign line the ego did not stop at reads as gone. A missing map line with a new cluster of the same orientation within
-``pair_radius_m`` is one "moved" finding, not a missing and a new.
+times), so a never-detected sign line the ego did not stop at reads as gone. A missing map line with a new
+cluster of the same orientation within ``pair_radius_m`` is one "moved" finding, not a missing and a new.
 """
 
 from __future__ import annotations
