@@ -55,6 +55,8 @@ def main() -> None:
     pooled = {
         "changes": 0,
         "found": 0,
+        "target_changes": 0,
+        "target_found": 0,
         "observed_changes": 0,
         "unchanged_observed": 0,
         "false_flags": 0,
@@ -88,6 +90,8 @@ def main() -> None:
         s = score_findings(res.findings, truth)
         timing = json.loads((d / "report" / "timing.json").read_text())
         obs = [r for r in s["rows"] if r.get("observed") is not False]
+        pooled["target_changes"] += s["target_changes"]
+        pooled["target_found"] += s["target_found"]
         pooled["changes"] += s["changes"]
         pooled["found"] += s["found"]
         pooled["observed_changes"] += len(obs)
@@ -110,6 +114,9 @@ def main() -> None:
             f"found rate (observed changes) {pooled['found'] / pooled['observed_changes']:.3f}; "
             f"found rate (all) {pooled['found'] / max(pooled['changes'], 1):.3f}"
         )
+    if pooled["target_changes"]:
+        print(f"found rate (target changes: moved >= 1 m, deleted, added) "
+              f"{pooled['target_found'] / pooled['target_changes']:.3f}")
     if pooled["unchanged_observed"]:
         print(f"false-flag rate {pooled['false_flags'] / pooled['unchanged_observed']:.3f}")
     if errs:

@@ -24,6 +24,9 @@ def _xy(geom: dict[str, Any] | None) -> FloatArray | None:
     return np.asarray(geom.get("map_xy_m") or geom.get("xy_m"), dtype=np.float64)
 
 
+TARGET_MOVE_M = 1.0
+
+
 def score_findings(findings: Sequence[Finding], truth: dict[str, Any], match_radius_m: float = 2.0) -> dict[str, Any]:
     """Counts and rates of found changes, false flags and offset errors."""
     by_id = {f.stop_line_id: f for f in findings if f.stop_line_id is not None}
@@ -34,6 +37,8 @@ def score_findings(findings: Sequence[Finding], truth: dict[str, Any], match_rad
         kind = ch["change"]
         sid = ch["stop_line_id"]
         row: dict[str, Any] = {"change": kind, "stop_line_id": sid, "expected": ch["expected_finding"]}
+        # The validate issue's target counts moves of at least TARGET_MOVE_M (smaller ones are listed apart).
+        row["target"] = kind != "moved" or abs(float(ch.get("offset_m", 0.0))) >= TARGET_MOVE_M
         if kind in ("moved", "added"):
             f = by_id.get(sid)
             row["finding"] = f.finding if f else "absent"
@@ -67,9 +72,12 @@ def score_findings(findings: Sequence[Finding], truth: dict[str, Any], match_rad
     found = [r for r in rows if r["found"]]
     observed_rows = [r for r in rows if r.get("observed") is not False]
     errs = [r["offset_error_m"] for r in rows if "offset_error_m" in r]
+    target_rows = [r for r in rows if r["target"]]
     return {
         "changes": len(rows),
         "found": len(found),
+        "target_changes": len(target_rows),
+        "target_found": sum(1 for r in target_rows if r["found"]),
         "found_rate": len(found) / len(rows) if rows else None,
         "found_rate_observed": len(found) / len(observed_rows) if observed_rows else None,
         "unchanged": len(unchanged),
