@@ -1,7 +1,7 @@
 """Change detection against known truth on held-out simulated towns.
 
     .venv/bin/python benchmarks/bench_changes.py [--seeds 41 42 43 44 45] [--style irregular] [--model CKPT]
-        [--work DIR] [--duration 60] [--drives 2] [--near-radius 15] [--min-passes 2]
+        [--work DIR] [--duration 60] [--drives 2] [--near-radius 20] [--min-passes 2]
 
 Per seed: a town of a style not used in training, drives with two passes, a stale map (moved / deleted /
 added lines) whose changes lie where the drives passed at least twice (the issue's protocol), `validate` at
@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--work", default="build/bench_changes")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--drives", type=int, default=2)
-    ap.add_argument("--near-radius", type=float, default=15.0, help="a change's place is within this of a trace")
+    ap.add_argument("--near-radius", type=float, default=20.0, help="a change's place is within this of a trace")
     ap.add_argument("--min-passes", type=int, default=2, help="separate passes a change's place needs")
     ap.add_argument("--moved", type=int, default=None)
     ap.add_argument("--deleted", type=int, default=None)
