@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The paper's three ablation tables as runs of the same training code at one reduced CPU budget (docs/results.md).
 #   tools/ablate.sh WORK_DIR [row...]     rows: SED S SE SD GM LI noELE noLI noGM noOCC noSEM noTH (default: all)
+#   and SEDc: S+E+D with its distance/direction targets computed on the training window (not the full grid)
 # Needs the towns and dataset of tools/train_default.sh WORK_DIR sim dataset. Every row: 5 epochs, cosine lr
 # 1e-3 -> 1e-5, validation only after the last epoch (no epoch picking), threshold tuned on one log of each
 # validation town, then `mapcheck evaluate` on the held-out irregular towns. Results: WORK_DIR/ablate/<row>/.
@@ -24,9 +25,10 @@ without() {  # channel names minus the given ones, as a TOML list
   (IFS=,; echo "[${out[*]}]")
 }
 
-row_settings() {  # row -> "heads|channels-toml"
+row_settings() {  # row -> "heads|channels-toml|targets_in_crop"
   case $1 in
     SED) echo "S+E+D|[]" ;;
+    SEDc) echo "S+E+D|[]|true" ;;
     S) echo "S|[]" ;;
     SE) echo "S+E|[]" ;;
     SD) echo "S+D|[]" ;;
@@ -46,7 +48,7 @@ for row in $ROWS; do
   out="$WORK/ablate/$row"
   mkdir -p "$out"
   [ -f "$out/eval.json" ] && { echo "$row: done ($out/eval.json)"; continue; }
-  IFS='|' read -r heads channels <<<"$(row_settings "$row")"
+  IFS='|' read -r heads channels in_crop <<<"$(row_settings "$row")"
   cat >"$out/train.toml" <<EOF
 [train]
 model = "default"
@@ -59,6 +61,7 @@ weight_decay = 2e-4
 batch_size = 16
 val_groups = ["grid:13", "arterial:23"]
 val_every = $EPOCHS
+targets_in_crop = ${in_crop:-false}
 seed = 0
 threads = 2
 EOF

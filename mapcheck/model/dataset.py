@@ -55,12 +55,14 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
         crop_hw: tuple[int, int] | None = None,
         channels: Sequence[str] | None = None,
         seed: int = 0,
+        targets_in_crop: bool = False,
     ) -> None:
         self.manifest = data if isinstance(data, Manifest) else open_dataset(data)
         self.indices = list(range(len(self.manifest.samples)) if indices is None else indices)
         self.targets = targets or TargetConfig()
         self.augment = augment
         self.crop_hw = crop_hw
+        self.targets_in_crop = targets_in_crop
         self.seed = seed
         self.epoch = 0
         names = list(self.manifest.channels)
@@ -102,8 +104,15 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
         rng = np.random.default_rng([self.seed, self.epoch, self.indices[i]])
         if self.augment is not None:
             x, mask = augment_sample(x, mask, self.manifest.spec, self.channels, self.augment, rng)
-        t = make_targets(mask, self.targets)
-        if self.crop_hw is not None:
+        if self.crop_hw is not None and self.targets_in_crop:
+            # Targets of the window itself: the direction map points to lines the network's input contains.
+            fg_prob = self.augment.crop_fg_prob if self.augment is not None else 0.5
+            r0, c0 = crop_window(mask, self.crop_hw, rng, fg_prob)
+            h, w = self.crop_hw
+            x = x[:, r0 : r0 + h, c0 : c0 + w]
+            t = make_targets(np.ascontiguousarray(mask[r0 : r0 + h, c0 : c0 + w]), self.targets)
+        elif self.crop_hw is not None:
+            t = make_targets(mask, self.targets)
             fg_prob = self.augment.crop_fg_prob if self.augment is not None else 0.5
             r0, c0 = crop_window(t["mask"], self.crop_hw, rng, fg_prob)
             h, w = self.crop_hw
@@ -113,6 +122,8 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
                 "dist": t["dist"][r0 : r0 + h, c0 : c0 + w],
                 "dir": t["dir"][:, r0 : r0 + h, c0 : c0 + w],
             }
+        else:
+            t = make_targets(mask, self.targets)
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x)),
             "mask": torch.from_numpy(np.ascontiguousarray(t["mask"])),

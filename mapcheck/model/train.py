@@ -63,6 +63,7 @@ class TrainConfig:
     lr_schedule: str = "constant"  # constant | cosine (per step, from lr down to lr_min over all epochs)
     lr_min: float = 1e-5
     val_every: int = 1  # validate every k epochs, and always after the last one
+    targets_in_crop: bool = False  # compute distance/direction targets on the training window, not the full grid
     threshold: float = 0.5
     seed: int = 0
     threads: int = 2
@@ -277,7 +278,8 @@ def train(
     groups = tuple(tuple(v) for v in groups_info.values()) if isinstance(groups_info, dict) else None
     aug = AugmentConfig(c.rotate_prob, c.max_rotate_deg, c.channel_dropout_p, groups)
     train_ds = SampleDataset(
-        manifest, train_idx, targets=tcfg, augment=aug, crop_hw=crop, channels=channels, seed=c.seed
+        manifest, train_idx, targets=tcfg, augment=aug, crop_hw=crop, channels=channels, seed=c.seed,
+        targets_in_crop=c.targets_in_crop,
     )
     val_ds = SampleDataset(manifest, val_idx, targets=tcfg, channels=channels, seed=c.seed)
     weights = LossWeights.from_fraction(manifest.foreground_fraction(train_idx), c.lambda_dist, c.lambda_dir)

@@ -179,3 +179,16 @@ def test_augmented_dataset_is_deterministic_and_crops(synthetic_ds: Path) -> Non
     m[60, 60] = 1
     r0, c0 = crop_window(m, (32, 32), np.random.default_rng(0), fg_prob=1.0)
     assert r0 <= 60 < r0 + 32 and c0 <= 60 < c0 + 32
+
+
+def test_targets_in_crop_describe_the_window(synthetic_ds: Path) -> None:
+    full = SampleDataset(synthetic_ds, crop_hw=(32, 32), seed=5)
+    local = SampleDataset(synthetic_ds, crop_hw=(32, 32), seed=5, targets_in_crop=True)
+    for k in range(len(full)):
+        a, b = full[k], local[k]
+        assert np.array_equal(a["x"].numpy(), b["x"].numpy())  # the same window either way
+        assert np.array_equal(a["mask"].numpy(), b["mask"].numpy())
+        expect = make_targets(b["mask"].numpy(), full.targets)
+        assert np.allclose(b["dir"].numpy(), expect["dir"]) and np.allclose(b["dist"].numpy(), expect["dist"])
+        if not b["mask"].numpy().any():
+            assert not b["dir"].numpy().any()  # no line in the window: nothing to point to
