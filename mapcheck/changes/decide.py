@@ -10,7 +10,8 @@ either way is "unobserved".
 Unmatched detections are clustered across frames (midpoints within ``cluster_radius_m`` and orientation
 within ``cluster_angle_deg``); a cluster is tested against the frames in which its place was in view and
 becomes "new". A line that would be "missing" but at which traffic was seen waiting stays "unobserved" (worn
-paint, not a removed line). The ego's own driving is evidence too: each time it drove over a line that no
+paint, not a removed line); likewise a rarely detected candidate at which traffic waits is tested as worn
+paint. The ego's own driving is evidence too: each time it drove over a line that no
 traffic light governs without slowing below ``drive_through_mps`` over the approach, the likelihood ratio
 present : absent is multiplied by ``p_through_present / p_through_absent`` (at most ``max_through_evidence``
 times), so a never-detected sign line the ego did not stop at reads as gone. A missing map line with a new
@@ -26,7 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.changes.evidence import Candidate, DetectionRates, EvidenceAccumulator, Observation, signed_angle_deg
+from mapcheck.changes.evidence import (
+    Candidate,
+    DetectionRates,
+    EvidenceAccumulator,
+    Observation,
+    signed_angle_deg,
+    vehicle_waiting,
+)
 from mapcheck.evaluate import BIN_EDGES_M, bin_index
 from mapcheck.lines import Segment
 from mapcheck.typing import FloatArray
@@ -299,14 +307,21 @@ def decide(
         geom = _cluster_geometry(cands, members)
         seen_bins: list[int] = []
         seen_det: list[bool] = []
+        waits = 0
         for log, stamp, pose in acc.poses:
             vis, rng = acc.in_view(geom[None], pose)
             if vis[0]:
                 seen_bins.append(int(bin_index(rng, BIN_EDGES_M)[0]))
                 seen_det.append((log, stamp) in frames)
+                waits += vehicle_waiting(geom, None, acc.stopped.get((log, stamp), ()))
         if len(seen_bins) < p.min_observations:
             continue
         prob = posterior(seen_bins, seen_det, rates, worn=False)
+        note = ""
+        if prob < p.decide_p and waits >= p.min_traffic_stops:
+            # Rarely detected, but traffic waits there: faint paint is as plausible as for a map line.
+            prob = posterior(seen_bins, seen_det, rates, worn=True)
+            note = f"faint paint; traffic stopped before it in {waits} frames"
         if prob < p.decide_p:
             continue
         stamps = sorted(s for _, s in frames)
@@ -324,6 +339,7 @@ def decide(
                 first_seen_ns=stamps[0],
                 last_seen_ns=stamps[-1],
                 decisive_frames=tuple(sorted(frames))[:3],
+                note=note,
             )
         )
     # A missing map line beside a new line of the same orientation is one moved line.

@@ -147,6 +147,32 @@ def line_crossings(trace: FloatArray, seg: FloatArray, heading_rad: float) -> li
     return out
 
 
+def vehicle_waiting(
+    seg: FloatArray, heading_rad: float | None, stopped: Sequence[tuple[float, float, float]]
+) -> bool:
+    """A stationary vehicle (x_m, y_m, yaw_rad) 0.5-10 m before the (2, 2) line, within its span, facing it.
+
+    ``heading_rad`` is the driving direction across the line; None accepts either direction (a candidate new
+    line, whose direction is not known).
+    """
+    if not stopped:
+        return False
+    length = float(np.hypot(*(seg[1] - seg[0])))
+    u = (seg[1] - seg[0]) / max(length, 1e-9)
+    mid = seg.mean(axis=0)
+    half = 0.5 * length + 0.5
+    dirs = [heading_rad] if heading_rad is not None else [math.atan2(u[0], -u[1]), math.atan2(-u[0], u[1])]
+    for x, y, yaw in stopped:
+        rel = np.array([x, y]) - mid
+        if abs(float(rel @ u)) > half:
+            continue
+        for hd in dirs:
+            ahead = float(rel @ np.array([math.cos(hd), math.sin(hd)]))
+            if -10.0 <= ahead <= -0.5 and math.cos(yaw - hd) > 0.87:
+                return True
+    return False
+
+
 @dataclass
 class EvidenceAccumulator:
     """Accumulates observations per map stop line and unmatched detections across frames and logs."""
@@ -160,6 +186,7 @@ class EvidenceAccumulator:
     candidates: list[Candidate] = field(default_factory=list)
     poses: list[tuple[str, int, SE2]] = field(default_factory=list)
     crossings: dict[int, list[Crossing]] = field(default_factory=dict)
+    stopped: dict[tuple[str, int], tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._ids = sorted(self.hdmap.stop_lines)
@@ -182,6 +209,8 @@ class EvidenceAccumulator:
     def add_frame(self, frame: FrameDetections) -> None:
         """Integrate one frame."""
         self.poses.append((frame.log, frame.stamp_ns, frame.map_T_ego))
+        if frame.stopped_xyh:
+            self.stopped[(frame.log, frame.stamp_ns)] = frame.stopped_xyh
         visible, rng = self.in_view(self._map_segs, frame.map_T_ego)
         vis_idx = np.flatnonzero(visible)
         det = segments_to_array(list(frame.detections))
@@ -225,19 +254,9 @@ class EvidenceAccumulator:
     def _traffic_stops(self, sid: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
         """A stationary vehicle 0.5-10 m upstream of the line, within its span, heading its way."""
         sl = self.hdmap.stop_lines[sid]
-        if not stopped or not math.isfinite(sl.heading_rad):
+        if not math.isfinite(sl.heading_rad):
             return False
-        h = np.array([math.cos(sl.heading_rad), math.sin(sl.heading_rad)])
-        seg = self._map_segs[self._ids.index(sid)]
-        mid = seg.mean(axis=0)
-        u = (seg[1] - seg[0]) / max(float(np.hypot(*(seg[1] - seg[0]))), 1e-9)
-        half = 0.5 * float(np.hypot(*(seg[1] - seg[0]))) + 0.5
-        for x, y, yaw in stopped:
-            rel = np.array([x, y]) - mid
-            ahead = float(rel @ h)
-            if -10.0 <= ahead <= -0.5 and abs(float(rel @ u)) <= half and math.cos(yaw - sl.heading_rad) > 0.87:
-                return True
-        return False
+        return vehicle_waiting(self._map_segs[self._ids.index(sid)], sl.heading_rad, stopped)
 
     def add_ego_trace(self, log: str, trace: FloatArray) -> None:
         """Record where the ego (N, 3: t_s, x_m, y_m, every sweep) drove over map stop lines, and how fast."""

@@ -178,3 +178,32 @@ def test_driving_through_a_sign_line_without_stopping_says_it_is_gone(scene: tup
     assert results["stopped"].finding == "unobserved"
     gone = results["drove through"]
     assert gone.finding == "missing" and "without stopping" in gone.note
+
+
+def test_faint_new_line_with_traffic_waiting_is_new(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    truth = [hdmap.stop_lines[ids[f"stop{k}"]].xy_m for k in range(4)]  # type: ignore[attr-defined]
+    faint = np.array([[-30.0, -3.5], [-30.0, 0.0]])  # paint the map lacks, on the eastbound approach
+    rng = np.random.default_rng(7)
+    base = _frames(truth, seed=6)
+    with_faint = []
+    for f in base:
+        ego = f.map_T_ego.inverse().apply(faint)
+        seen = GridSpec().contains(ego).all() and np.hypot(*ego.mean(axis=0)) < 45
+        dets = f.detections
+        if seen and rng.random() < 0.15:  # worn paint: rarely detected
+            dets = (*dets, Segment(faint[0] + rng.normal(0, 0.05, 2), faint[1] + rng.normal(0, 0.05, 2), "map", 0.6))
+        with_faint.append(FrameDetections(f.log, f.stamp_ns, f.map_T_ego, dets))
+    waiting = ((-33.0, -1.75, 0.0),)  # a car 3 m before it, facing east
+    results = {}
+    for name, frames in (
+        ("plain", with_faint),
+        ("traffic", [FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, waiting) for f in with_faint]),
+    ):
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(frames)
+        results[name] = [f for f in decide(acc) if f.finding == "new"]
+    assert results["plain"] == []  # rare detections alone could be a confuser
+    assert len(results["traffic"]) == 1 and "traffic" in results["traffic"][0].note
+    geom = results["traffic"][0].observed_xy_m
+    assert geom is not None and np.abs(geom.mean(axis=0) - faint.mean(axis=0)).max() < 0.3
