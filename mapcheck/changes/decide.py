@@ -11,8 +11,8 @@ Unmatched detections are clustered across frames (midpoints within ``cluster_rad
 within ``cluster_angle_deg``); a cluster is tested against the frames in which its place was in view and
 becomes "new". A line that would be "missing" but at which traffic was seen waiting stays "unobserved" (worn
 paint, not a removed line); likewise a rarely detected candidate at which traffic waits is tested as worn
-paint. The ego's own driving is evidence too: each time it drove over a line that no
-traffic light governs without slowing below ``drive_through_mps`` over the approach, the likelihood ratio
+paint. The ego's own driving is evidence too: each time it drove over a line that a sign governs (and no light
+or crosswalk) without slowing below ``drive_through_mps`` over the approach, the likelihood ratio
 present : absent is multiplied by ``p_through_present / p_through_absent`` (at most ``max_through_evidence``
 times), so a never-detected sign line the ego did not stop at reads as gone. A missing map line with a new
 cluster of the same orientation within ``pair_radius_m`` is one "moved" finding, not a missing and a new.
@@ -233,16 +233,21 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
     return replace(base, confidence=max(p_here, 1 - p_here), note="inconclusive")
 
 
-def signal_controlled(hdmap: Any, sid: int) -> bool:
-    """True when a traffic light governs the line (driving over it on green says nothing about the paint)."""
+STOP_SUBTYPES = frozenset({"traffic_sign", "right_of_way"})
+NO_STOP_SUBTYPES = frozenset({"traffic_light", "crosswalk"})  # green light / no pedestrian: driving on is normal
+
+
+def always_stop(hdmap: Any, sid: int) -> bool:
+    """True when a sign governs the line and no light or crosswalk does: every vehicle must stop at it."""
     sl = hdmap.stop_lines[sid]
     regs = hdmap.regulatory_elements
-    return any(r in regs and regs[r].subtype == "traffic_light" for r in sl.regulatory_element_ids)
+    kinds = {regs[r].subtype for r in sl.regulatory_element_ids if r in regs}
+    return bool(kinds & STOP_SUBTYPES) and not kinds & NO_STOP_SUBTYPES
 
 
 def _drive_throughs(sid: int, acc: EvidenceAccumulator, p: DecisionParams) -> int:
-    """How often the ego drove over a line that is not signal-controlled without slowing below drive_through_mps."""
-    if signal_controlled(acc.hdmap, sid):
+    """How often the ego drove over an always-stop line without slowing below drive_through_mps."""
+    if not always_stop(acc.hdmap, sid):
         return 0
     return sum(1 for c in acc.crossings.get(sid, []) if c.min_speed_mps > p.drive_through_mps)
 
