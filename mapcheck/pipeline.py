@@ -33,7 +33,7 @@ from mapcheck.io import atomic_dir
 from mapcheck.lines import Segment, mask_to_segments
 from mapcheck.typing import FloatArray
 
-CACHE_VERSION = "4"
+CACHE_VERSION = "5"
 
 
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
@@ -117,6 +117,7 @@ class ReplayStats:
     stages_s: dict[str, float] = field(default_factory=lambda: {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0})
     frames: int = 0
     stopped: dict[int, tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
+    moving: dict[int, tuple[tuple[float, float, float, float, float], ...]] = field(default_factory=dict)
     ego_trace: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, x_m, y_m) of every sweep
 
 
@@ -142,6 +143,21 @@ def stopped_vehicles(tracks: Any, grid: GridFrame, prev: GridFrame | None) -> tu
             c, s_ = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
             out.append((b.x_m + 1.4 * c, b.y_m + 1.4 * s_, b.yaw_rad))  # vehicle centre, 1.4 m ahead of the axle
     return tuple(out)
+
+
+MOVING_MPS = 3.0
+
+
+def moving_vehicles(tracks: Any, grid: GridFrame) -> tuple[tuple[float, float, float, float, float], ...]:
+    """Tracked cars, trucks and buses faster than MOVING_MPS at the grid's stamp: (id, x_m, y_m, vx, vy), map frame."""
+    if tracks is None or not tracks.n or abs(grid.stamp_ns - tracks.stamp_ns) > 1_000_000_000:
+        return ()
+    v = tracks.velocity_mps
+    keep = np.flatnonzero((np.hypot(v[:, 0], v[:, 1]) > MOVING_MPS) & np.isin(tracks.label, (1, 2, 3)))
+    return tuple(
+        (float(tracks.track_id[k]), float(tracks.xy_m[k, 0]), float(tracks.xy_m[k, 1]), float(v[k, 0]), float(v[k, 1]))
+        for k in keep
+    )
 
 
 def model_threshold(predictor: Any, config: Config) -> float:
@@ -210,6 +226,7 @@ def iter_predictions(
             next_ns += period_ns * max(1, (frame.stamp_ns - next_ns) // period_ns + 1)
             snap = fuser.snapshot()
             stats.stopped[snap.stamp_ns] = stopped_vehicles(fuser.last_tracks, snap, prev)
+            stats.moving[snap.stamp_ns] = moving_vehicles(fuser.last_tracks, snap)
             prev = snap
             pending.append(snap)
             if progress is not None and stats.duration_s > 0:
@@ -247,7 +264,8 @@ def process_log(
         t0 = time.perf_counter()
         pose = g.map_T_ego.to_se2()
         dets = tuple(s.transformed(pose, "map") for s in segs)
-        frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ())))
+        frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ()),
+                                      stats.moving.pop(g.stamp_ns, ())))
         snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
         snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
         stats.stages_s["lines"] += time.perf_counter() - t0
@@ -289,6 +307,7 @@ def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
                     "pose": [f.map_T_ego.x_m, f.map_T_ego.y_m, f.map_T_ego.yaw_rad],
                     "detections": [_seg_json(s) for s in f.detections],
                     "stopped": [list(v) for v in f.stopped_xyh],
+                    "moving": [list(v) for v in f.moving_xyv],
                 }
                 for f in res.frames
             ],
@@ -318,6 +337,7 @@ def load_cached(cache_dir: Path, key: str) -> LogResult | None:
                 SE2(*f["pose"]),
                 tuple(Segment(d[:2], d[2:4], frame="map", score=d[4]) for d in f["detections"]),
                 tuple((float(a), float(b), float(c)) for a, b, c in f.get("stopped", [])),
+                tuple((float(i), float(x), float(y), float(vx), float(vy)) for i, x, y, vx, vy in f.get("moving", [])),
             )
             for f in doc["frames"]
         ]

@@ -222,7 +222,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             )
         misses = [o for o in obs if not o.matched]
         misses.sort(key=lambda o: o.range_m)
-        note = f"the ego drove over it {throughs} time(s) without stopping" if throughs else ""
+        note = f"vehicles (the ego incl.) drove over it {throughs} time(s) without stopping" if throughs else ""
         return replace(
             base,
             finding="missing",
@@ -249,7 +249,8 @@ def _drive_throughs(sid: int, acc: EvidenceAccumulator, p: DecisionParams) -> in
     """How often the ego drove over an always-stop line without slowing below drive_through_mps."""
     if not always_stop(acc.hdmap, sid):
         return 0
-    return sum(1 for c in acc.crossings.get(sid, []) if c.min_speed_mps > p.drive_through_mps)
+    ego = sum(1 for c in acc.crossings.get(sid, []) if c.min_speed_mps > p.drive_through_mps)
+    return ego + len(acc.vehicle_crossings.get(sid, []))
 
 
 def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:

@@ -77,6 +77,7 @@ class FrameDetections:
     map_T_ego: SE2
     detections: tuple[Segment, ...]
     stopped_xyh: tuple[tuple[float, float, float], ...] = ()  # stationary vehicles (x_m, y_m, yaw_rad), ego incl.
+    moving_xyv: tuple[tuple[float, float, float, float, float], ...] = ()  # moving vehicles (id, x, y, vx, vy)
 
 
 @dataclass
@@ -115,6 +116,7 @@ class Crossing:
 
 
 APPROACH_M = 15.0  # the stretch before a line over which a stop would show
+MAX_PAIR_S = 1.5  # two sightings of a moving vehicle this close in time bracket a crossing
 
 
 def line_crossings(trace: FloatArray, seg: FloatArray, heading_rad: float) -> list[tuple[float, float]]:
@@ -187,6 +189,8 @@ class EvidenceAccumulator:
     poses: list[tuple[str, int, SE2]] = field(default_factory=list)
     crossings: dict[int, list[Crossing]] = field(default_factory=dict)
     stopped: dict[tuple[str, int], tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
+    vehicle_crossings: dict[int, list[Crossing]] = field(default_factory=dict)
+    _last_moving: dict[tuple[str, float], tuple[int, float, float]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self._ids = sorted(self.hdmap.stop_lines)
@@ -196,6 +200,7 @@ class EvidenceAccumulator:
         for i in self._ids:
             self.observations.setdefault(i, [])
             self.crossings.setdefault(i, [])
+            self.vehicle_crossings.setdefault(i, [])
 
     def in_view(self, segs_map: FloatArray, map_T_ego: SE2) -> tuple[np.ndarray, FloatArray]:
         """(N,) mask of (N, 2, 2) map-frame segments inside the reliable field of view, and their ranges."""
@@ -211,6 +216,7 @@ class EvidenceAccumulator:
         self.poses.append((frame.log, frame.stamp_ns, frame.map_T_ego))
         if frame.stopped_xyh:
             self.stopped[(frame.log, frame.stamp_ns)] = frame.stopped_xyh
+        self._vehicle_crossings(frame)
         visible, rng = self.in_view(self._map_segs, frame.map_T_ego)
         vis_idx = np.flatnonzero(visible)
         det = segments_to_array(list(frame.detections))
@@ -257,6 +263,46 @@ class EvidenceAccumulator:
         if not math.isfinite(sl.heading_rad):
             return False
         return vehicle_waiting(self._map_segs[self._ids.index(sid)], sl.heading_rad, stopped)
+
+    def _vehicle_crossings(self, frame: FrameDetections) -> None:
+        """A tracked vehicle moving (> 3 m/s) in two frames at most MAX_PAIR_S apart, on either side of a line.
+
+        Stopping at a sign takes longer than that, so such a vehicle drove over the line without stopping.
+        """
+        for tid, x, y, vx, vy in frame.moving_xyv:
+            key = (frame.log, tid)
+            prev = self._last_moving.get(key)
+            self._last_moving[key] = (frame.stamp_ns, x, y)
+            if prev is None or not 0 < frame.stamp_ns - prev[0] <= MAX_PAIR_S * 1e9:
+                continue
+            a, b = np.array(prev[1:]), np.array([x, y])
+            step = b - a
+            if float(np.hypot(*step)) > 25.0:  # an id switch, not one vehicle
+                continue
+            for k in self._near_lines(a, b):
+                sid = self._ids[k]
+                heading = self.hdmap.stop_lines[sid].heading_rad
+                if not math.isfinite(heading):
+                    continue
+                h = np.array([math.cos(heading), math.sin(heading)])
+                seg = self._map_segs[k]
+                mid = seg.mean(axis=0)
+                u = (seg[1] - seg[0]) / max(float(np.hypot(*(seg[1] - seg[0]))), 1e-9)
+                sa, sb = float((a - mid) @ h), float((b - mid) @ h)
+                if not (sa < 0 <= sb) or float(step @ h) < 0.7 * float(np.hypot(*step)):
+                    continue
+                t = -sa / (sb - sa)
+                if abs(float((a + t * step - mid) @ u)) <= 0.5 * float(np.hypot(*(seg[1] - seg[0]))) + 0.5:
+                    speed = min(float(np.hypot(vx, vy)), float(np.hypot(*step)) / ((frame.stamp_ns - prev[0]) / 1e9))
+                    self.vehicle_crossings[sid].append(Crossing(frame.log, frame.stamp_ns, speed))
+
+    def _near_lines(self, a: FloatArray, b: FloatArray) -> list[int]:
+        """Indices of map lines whose box comes within 2 m of the segment a-b's box."""
+        if not len(self._map_segs):
+            return []
+        lo, hi = np.minimum(a, b) - 2.0, np.maximum(a, b) + 2.0
+        smin, smax = self._map_segs.min(axis=1), self._map_segs.max(axis=1)
+        return np.flatnonzero(np.all(smax >= lo, axis=1) & np.all(smin <= hi, axis=1)).tolist()
 
     def add_ego_trace(self, log: str, trace: FloatArray) -> None:
         """Record where the ego (N, 3: t_s, x_m, y_m, every sweep) drove over map stop lines, and how fast."""

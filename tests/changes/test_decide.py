@@ -207,3 +207,28 @@ def test_faint_new_line_with_traffic_waiting_is_new(scene: tuple[object, dict[st
     assert len(results["traffic"]) == 1 and "traffic" in results["traffic"][0].note
     geom = results["traffic"][0].observed_xy_m
     assert geom is not None and np.abs(geom.mean(axis=0) - faint.mean(axis=0)).max() < 0.3
+
+
+def test_tracked_vehicles_driving_over_a_sign_line_say_it_is_gone(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    weak = DetectionRates(recall=(0.3,) * 5, precision=(0.9,) * 5)
+    plain = [f for f in _frames([], seed=5, passes=1) if f.map_T_ego.yaw_rad == 0.0][10:16]  # 6 eastbound frames
+    # stop0 is at x = -8 (eastbound, y in [-3.5, 0]); a car at 8 m/s is at x = -12 in one frame, x = -4 1 s later
+    t0 = plain[2].stamp_ns
+    car = [(7.0, -12.0, -1.75, 8.0, 0.0), (7.0, -4.0, -1.75, 8.0, 0.0)]
+    frames = []
+    for f in plain:
+        k = (f.stamp_ns - t0) // 10**9
+        moving = (car[k],) if k in (0, 1) else ()
+        frames.append(FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, (), moving))
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames(frames)
+    assert len(acc.vehicle_crossings[ids["stop0"]]) == 1
+    gone = next(f for f in decide(acc, weak) if f.stop_line_id == ids["stop0"])
+    assert gone.finding == "missing" and "without stopping" in gone.note
+    # the same car 3 s apart (time enough to stop at the sign) is no evidence
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    late = [FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, (), (car[0],) if f.stamp_ns == t0 else
+                            (car[1],) if f.stamp_ns == t0 + 3 * 10**9 else ()) for f in plain]
+    acc.add_frames(late)
+    assert acc.vehicle_crossings[ids["stop0"]] == []
