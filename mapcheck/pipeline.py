@@ -197,7 +197,7 @@ def iter_predictions(
 
     def flush(pending: list[GridFrame]) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
         t0 = time.perf_counter()
-        probs = predictor.predict(np.stack([g.grid for g in pending]))
+        probs = predictor.predict(np.stack([g.grid for g in pending]), channels=pending[0].channels)
         st["inference"] += time.perf_counter() - t0
         for g, prob in zip(pending, probs, strict=True):
             t0 = time.perf_counter()
