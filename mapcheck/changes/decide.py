@@ -59,6 +59,7 @@ class DecisionParams:
     p_through_present: float = 0.05  # P(the ego drives through without stopping | the stop line is there)
     p_through_absent: float = 0.8  # P(... | there is no stop line)
     max_through_evidence: int = 2  # drive-throughs counted at most (they are not independent of the route)
+    duplicate_perp_m: float = 2.5  # a new cluster this close along a known line is more of that line's paint
 
 
 @dataclass(frozen=True)
@@ -253,6 +254,50 @@ def _drive_throughs(sid: int, acc: EvidenceAccumulator, p: DecisionParams) -> in
     return ego + len(acc.vehicle_crossings.get(sid, []))
 
 
+def same_paint(a: FloatArray, b: FloatArray, perp_m: float, angle_deg: float) -> bool:
+    """True when line ``b`` lies along line ``a`` (two detections of one painted line).
+
+    Along means: its midpoint within ``perp_m`` of a's axis, parallel within ``angle_deg``, and overlapping a
+    along the axis (0.5 m of slack).
+    """
+    a2, b2 = a[[0, -1]], b[[0, -1]]
+    length = float(np.hypot(*(a2[1] - a2[0])))
+    if length < 1e-6 or abs(signed_angle_deg(a2, b2)) > angle_deg:
+        return False
+    u = (a2[1] - a2[0]) / length
+    n = np.array([-u[1], u[0]])
+    if abs(float((b2.mean(axis=0) - a2[0]) @ n)) > perp_m:
+        return False
+    t = (b2 - a2[0]) @ u
+    return bool(t.max() >= -0.5 and t.min() <= length + 0.5)
+
+
+def _distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionParams) -> list[Finding]:
+    """New lines that are not a second detection of known paint.
+
+    Dropped: a cluster along a map line that is not missing (a fragment or offset duplicate of it, or of a moved
+    line's observed position), and a cluster along a stronger new one (two fragments of one new line).
+    """
+    known = []
+    for f in findings.values():
+        if f.finding == "missing":
+            continue
+        for g in (f.map_xy_m, f.observed_xy_m if f.finding == "moved" else None):
+            if g is not None:
+                known.append(g)
+    kept: list[Finding] = []
+    for nf in sorted(new, key=lambda f: (-f.detections, -f.confidence)):
+        assert nf.observed_xy_m is not None
+        g = nf.observed_xy_m
+        if any(same_paint(k, g, p.duplicate_perp_m, p.cluster_angle_deg) for k in known):
+            continue
+        if any(same_paint(k.observed_xy_m, g, 1.0, p.cluster_angle_deg) for k in kept if k.observed_xy_m is not None):
+            continue
+        kept.append(nf)
+    order = {id(f): k for k, f in enumerate(new)}
+    return sorted(kept, key=lambda f: order[id(f)])
+
+
 def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:
     """Greedy, deterministic clustering of candidate segments by midpoint and orientation."""
     if not cands:
@@ -348,6 +393,7 @@ def decide(
                 note=note,
             )
         )
+    new = _distinct_new(new, findings, p)
     # A missing map line beside a new line of the same orientation is one moved line.
     for sid, f in list(findings.items()):
         if f.finding != "missing" or f.map_xy_m is None:

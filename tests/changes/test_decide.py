@@ -232,3 +232,24 @@ def test_tracked_vehicles_driving_over_a_sign_line_say_it_is_gone(scene: tuple[o
                             (car[1],) if f.stamp_ns == t0 + 3 * 10**9 else ()) for f in plain]
     acc.add_frames(late)
     assert acc.vehicle_crossings[ids["stop0"]] == []
+
+
+def test_same_paint() -> None:
+    from mapcheck.changes.decide import same_paint
+
+    a = np.array([[0.0, 0.0], [0.0, 3.5]])
+    assert same_paint(a, a + [1.5, 0.0], 2.5, 12.0)  # parallel, 1.5 m beside, overlapping
+    assert not same_paint(a, a + [3.0, 0.0], 2.5, 12.0)  # too far beside
+    assert not same_paint(a, a + [0.0, 5.0], 2.5, 12.0)  # collinear but past its end: another lane's line
+    assert not same_paint(a, np.array([[-1.75, 1.75], [1.75, 1.75]]), 2.5, 12.0)  # crossing, not parallel
+
+
+def test_a_second_detection_beside_a_confirmed_line_is_not_new(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    lines = [hdmap.stop_lines[ids[f"stop{k}"]].xy_m for k in range(4)]  # type: ignore[attr-defined]
+    beside = lines[0] + np.array([-1.5, 0.0])  # e.g. a zebra edge 1.5 m before the eastbound line
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames(_frames([*lines, beside], seed=8))
+    findings = decide(acc)
+    assert next(f for f in findings if f.stop_line_id == ids["stop0"]).finding == "confirmed"
+    assert [f for f in findings if f.finding == "new"] == []
