@@ -60,6 +60,7 @@ class DecisionParams:
     p_through_absent: float = 0.8  # P(... | there is no stop line)
     max_through_evidence: int = 2  # drive-throughs counted at most (they are not independent of the route)
     duplicate_perp_m: float = 2.5  # a new cluster this close along a known line is more of that line's paint
+    min_new_length_m: float = 1.5  # a stop line spans at least half a lane
 
 
 @dataclass(frozen=True)
@@ -262,7 +263,11 @@ def same_paint(a: FloatArray, b: FloatArray, perp_m: float, angle_deg: float) ->
     """
     a2, b2 = a[[0, -1]], b[[0, -1]]
     length = float(np.hypot(*(a2[1] - a2[0])))
-    if length < 1e-6 or abs(signed_angle_deg(a2, b2)) > angle_deg:
+    if length < 1e-6:
+        return False
+    if max(_point_segment_m(q, a2) for q in b2) <= 0.6:
+        return True  # a piece lying on the line (a short piece's orientation is too noisy to compare)
+    if abs(signed_angle_deg(a2, b2)) > angle_deg:
         return False
     u = (a2[1] - a2[0]) / length
     n = np.array([-u[1], u[0]])
@@ -272,11 +277,31 @@ def same_paint(a: FloatArray, b: FloatArray, perp_m: float, angle_deg: float) ->
     return bool(t.max() >= -0.5 and t.min() <= length + 0.5)
 
 
+def _point_segment_m(q: FloatArray, seg: FloatArray) -> float:
+    d = seg[1] - seg[0]
+    t = float(np.clip((q - seg[0]) @ d / max(float(d @ d), 1e-12), 0.0, 1.0))
+    return float(np.hypot(*(q - seg[0] - t * d)))
+
+
+def meets_across(a: FloatArray, b: FloatArray, reach_m: float = 1.5) -> bool:
+    """True when ``b`` runs across line ``a`` (over 45 degrees) and comes within ``reach_m`` of it.
+
+    That is a lane marking meeting a stop line, not a stop line of its own (a crossing approach's line is metres
+    away).
+    """
+    a2, b2 = a[[0, -1]], b[[0, -1]]
+    if abs(signed_angle_deg(a2, b2)) <= 45.0:
+        return False
+    near = min(min(_point_segment_m(q, a2) for q in b2), min(_point_segment_m(q, b2) for q in a2))
+    return near <= reach_m
+
+
 def _distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionParams) -> list[Finding]:
     """New lines that are not a second detection of known paint.
 
-    Dropped: a cluster along a map line that is not missing (a fragment or offset duplicate of it, or of a moved
-    line's observed position), and a cluster along a stronger new one (two fragments of one new line).
+    Dropped: a cluster shorter than ``min_new_length_m``; a cluster along a map line that is not missing (a
+    fragment or offset duplicate of it, or of a moved line's observed position) or running across one within
+    1.5 m (a lane marking meeting it); and a cluster along a stronger new one (two fragments of one new line).
     """
     known = []
     for f in findings.values():
@@ -289,7 +314,9 @@ def _distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionP
     for nf in sorted(new, key=lambda f: (-f.detections, -f.confidence)):
         assert nf.observed_xy_m is not None
         g = nf.observed_xy_m
-        if any(same_paint(k, g, p.duplicate_perp_m, p.cluster_angle_deg) for k in known):
+        if float(np.hypot(*(g[-1] - g[0]))) < p.min_new_length_m:
+            continue
+        if any(same_paint(k, g, p.duplicate_perp_m, p.cluster_angle_deg) or meets_across(k, g) for k in known):
             continue
         if any(same_paint(k.observed_xy_m, g, 1.0, p.cluster_angle_deg) for k in kept if k.observed_xy_m is not None):
             continue

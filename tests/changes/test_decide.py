@@ -253,3 +253,15 @@ def test_a_second_detection_beside_a_confirmed_line_is_not_new(scene: tuple[obje
     findings = decide(acc)
     assert next(f for f in findings if f.stop_line_id == ids["stop0"]).finding == "confirmed"
     assert [f for f in findings if f.finding == "new"] == []
+
+
+def test_fragments_and_crossing_markings_are_known_paint() -> None:
+    from mapcheck.changes.decide import meets_across, same_paint
+
+    a = np.array([[0.0, 0.0], [0.0, 3.5]])
+    piece = np.array([[0.1, 0.2], [-0.2, 1.1]])  # 1 m piece on the line, its orientation 18 degrees off
+    assert same_paint(a, piece, 2.5, 12.0)
+    lane_mark = np.array([[-1.4, 3.4], [-2.7, 3.4]])  # a lane marking ending 1.4 m before the line's end
+    assert meets_across(a, lane_mark) and not same_paint(a, lane_mark, 2.5, 12.0)
+    crossing_approach = np.array([[8.0, 8.0], [8.0 + 3.5, 8.0]])
+    assert not meets_across(a, crossing_approach)
