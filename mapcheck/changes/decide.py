@@ -127,15 +127,25 @@ def _frames(obs: Sequence[Observation]) -> tuple[tuple[str, ...], int | None, in
 
 
 def _shifted(xy: FloatArray, perp_m: float, angle_deg: float) -> tuple[FloatArray, tuple[float, float]]:
-    """Map line moved by ``perp_m`` along its left normal and rotated by ``angle_deg`` about its midpoint."""
+    """The map line carried onto the observed line.
+
+    ``perp_m`` is where the observed line crosses the map line's centre normal (left positive), ``angle_deg``
+    its rotation. The map line is rotated about its midpoint and moved so that its midpoint lands on the observed
+    line's point nearest to it (a move along the driving direction, as a repainted line is; shifting along the
+    old normal instead would slide a rotated line sideways by ``perp_m * tan(angle)``). Returns the new polyline
+    and the midpoint's offset vector.
+    """
     d = xy[-1] - xy[0]
     u = d / max(float(np.hypot(*d)), 1e-9)
     n = np.array([-u[1], u[0]])
     mid = 0.5 * (xy[0] + xy[-1])
     a = math.radians(angle_deg)
     rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-    out = (xy - mid) @ rot.T + mid + perp_m * n
-    off = perp_m * n
+    u_obs = rot @ u
+    crossing = mid + perp_m * n
+    centre = crossing + float((mid - crossing) @ u_obs) * u_obs
+    off = centre - mid
+    out = (xy - mid) @ rot.T + centre
     return out, (float(off[0]), float(off[1]))
 
 

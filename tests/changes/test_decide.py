@@ -265,3 +265,22 @@ def test_fragments_and_crossing_markings_are_known_paint() -> None:
     assert meets_across(a, lane_mark) and not same_paint(a, lane_mark, 2.5, 12.0)
     crossing_approach = np.array([[8.0, 8.0], [8.0 + 3.5, 8.0]])
     assert not meets_across(a, crossing_approach)
+
+
+def test_a_rotated_move_lands_on_the_true_centre() -> None:
+    from mapcheck.changes.decide import _shifted
+
+    true = np.array([[0.0, 0.0], [0.0, 3.5]])  # a line across an eastbound lane
+    a = math.radians(6.0)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    mid = true.mean(axis=0)
+    stale = (true - mid) @ rot.T + mid + np.array([-4.5, 0.0])  # rotated 6 degrees, then 4.5 m back along the lane
+    # what the detections show: the true line, seen from the stale line's frame
+    u = (stale[1] - stale[0]) / np.linalg.norm(stale[1] - stale[0])
+    n = np.array([-u[1], u[0]])
+    smid = stale.mean(axis=0)
+    # where the true line crosses the stale line's centre normal
+    t = np.linalg.solve(np.column_stack([n, -(true[1] - true[0])]), true[0] - smid)[0]
+    out, off = _shifted(stale, t, -6.0)
+    assert np.abs(out.mean(axis=0) - mid).max() < 0.02
+    assert np.abs(out - true).max() < 0.05
