@@ -163,6 +163,45 @@ def _perp_at_centre(o: Observation) -> float:
     return o.perp_offset_m - math.tan(a) * o.along_offset_m
 
 
+NEAR_FIT_M = 15.0  # moved lines are fitted to the detections within this range of the ego ...
+NEAR_FIT_MIN = 5  # ... or to the nearest this many
+
+
+def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float, float]:
+    """(perp_m, angle_deg) of the line through all the detections' endpoints (total least squares).
+
+    Each frame sees the paint from elsewhere and often only in part, but every detection lies on it: one fit over
+    the nearest ones (within NEAR_FIT_M, at least NEAR_FIT_MIN) fixes its orientation better than the median of
+    per-frame angles. ``perp_m`` is where the
+    fitted line crosses the map line's centre normal (left positive); ``angle_deg`` its angle to the map line.
+    Falls back to the medians with fewer than two detections.
+    """
+    medians = (float(np.median([_perp_at_centre(o) for o in obs])), float(np.median([o.angle_deg for o in obs])))
+    # Detections far away come out rotated (up to several degrees at 30-50 m): fit the nearest ones.
+    ranges = np.sort([o.range_m for o in obs])
+    reach = max(NEAR_FIT_M, float(ranges[min(len(ranges), NEAR_FIT_MIN) - 1])) if len(ranges) else 0.0
+    dets = [o.detection for o in obs if o.detection is not None and o.range_m <= reach]
+    if len(dets) < 2:
+        return medians
+    pts = np.concatenate(dets).reshape(-1, 2)
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    v = vt[0]
+    ref = map_xy[[0, -1]]
+    u = (ref[1] - ref[0]) / max(float(np.hypot(*(ref[1] - ref[0]))), 1e-9)
+    if float(v @ u) < 0:
+        v = -v
+    ang = math.degrees(math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u @ v)))
+    if abs(ang) > 20.0:  # a fit that disagrees this much with the matches is not trusted
+        return medians
+    n = np.array([-u[1], u[0]])
+    mid = ref.mean(axis=0)
+    # the fitted line c + s v meets the centre normal mid + t n: solve for t
+    a = np.column_stack([n, -v])
+    t = float(np.linalg.solve(a, c - mid)[0])
+    return t, ang
+
+
 def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
     sl = acc.hdmap.stop_lines[sid]
     obs = acc.observations[sid]
@@ -197,8 +236,8 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         moved_mask = [o in consistent for o in obs]
         p_moved = posterior(bins, moved_mask, rates)
         if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
-            ang = float(np.median([o.angle_deg for o in consistent]))
-            new_xy, off = _shifted(sl.xy_m, float(np.median([_perp_at_centre(o) for o in consistent])), ang)
+            perp_c, ang = _fit_observed(sl.xy_m, consistent)
+            new_xy, off = _shifted(sl.xy_m, perp_c, ang)
             return replace(
                 base,
                 finding="moved",
