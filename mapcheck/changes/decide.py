@@ -126,14 +126,16 @@ def _frames(obs: Sequence[Observation]) -> tuple[tuple[str, ...], int | None, in
     return logs, (min(stamps) if stamps else None), (max(stamps) if stamps else None)
 
 
-def _shifted(xy: FloatArray, perp_m: float, angle_deg: float) -> tuple[FloatArray, tuple[float, float]]:
+def _shifted(
+    xy: FloatArray, perp_m: float, angle_deg: float, heading_rad: float = math.nan
+) -> tuple[FloatArray, tuple[float, float]]:
     """The map line carried onto the observed line.
 
     ``perp_m`` is where the observed line crosses the map line's centre normal (left positive), ``angle_deg``
-    its rotation. The map line is rotated about its midpoint and moved so that its midpoint lands on the observed
-    line's point nearest to it (a move along the driving direction, as a repainted line is; shifting along the
-    old normal instead would slide a rotated line sideways by ``perp_m * tan(angle)``). Returns the new polyline
-    and the midpoint's offset vector.
+    its rotation. The map line is rotated about its midpoint and moved along the driving direction
+    ``heading_rad`` (a repainted line still spans its lane) until its midpoint lies on the observed line; without
+    a heading, to the observed line's point nearest the midpoint. Returns the new polyline and the midpoint's
+    offset vector.
     """
     d = xy[-1] - xy[0]
     u = d / max(float(np.hypot(*d)), 1e-9)
@@ -144,6 +146,12 @@ def _shifted(xy: FloatArray, perp_m: float, angle_deg: float) -> tuple[FloatArra
     u_obs = rot @ u
     crossing = mid + perp_m * n
     centre = crossing + float((mid - crossing) @ u_obs) * u_obs
+    if math.isfinite(heading_rad):
+        h = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+        m = np.column_stack([h, -u_obs])
+        if abs(float(np.linalg.det(m))) > 0.3:  # the lane crosses the line clearly enough to intersect
+            s_h = float(np.linalg.solve(m, crossing - mid)[0])
+            centre = mid + s_h * h
     off = centre - mid
     out = (xy - mid) @ rot.T + centre
     return out, (float(off[0]), float(off[1]))
@@ -237,7 +245,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         p_moved = posterior(bins, moved_mask, rates)
         if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
             perp_c, ang = _fit_observed(sl.xy_m, consistent)
-            new_xy, off = _shifted(sl.xy_m, perp_c, ang)
+            new_xy, off = _shifted(sl.xy_m, perp_c, ang, sl.heading_rad)
             return replace(
                 base,
                 finding="moved",
@@ -252,7 +260,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         hits = [o for o in obs if o.matched and abs(_perp_at_centre(o)) <= p.moved_threshold_m]
         perp = float(np.median([_perp_at_centre(o) for o in hits])) if hits else 0.0
         ang = float(np.median([o.angle_deg for o in hits])) if hits else 0.0
-        obs_xy, off = _shifted(sl.xy_m, perp, ang)
+        obs_xy, off = _shifted(sl.xy_m, perp, ang, sl.heading_rad)
         return replace(
             base,
             finding="confirmed",
@@ -493,7 +501,7 @@ def decide(
         n = np.array([-u[1], u[0]])
         perp = float((best.observed_xy_m.mean(axis=0) - mid) @ n)
         ang = signed_angle_deg(ref, best.observed_xy_m)
-        new_xy, off = _shifted(f.map_xy_m, perp, ang)
+        new_xy, off = _shifted(f.map_xy_m, perp, ang, acc.hdmap.stop_lines[sid].heading_rad)
         findings[sid] = Finding(
             "moved",
             sid,

@@ -284,3 +284,20 @@ def test_a_rotated_move_lands_on_the_true_centre() -> None:
     out, off = _shifted(stale, t, -6.0)
     assert np.abs(out.mean(axis=0) - mid).max() < 0.02
     assert np.abs(out - true).max() < 0.05
+
+
+def test_a_skewed_line_moves_along_its_lane() -> None:
+    from mapcheck.changes.decide import _shifted
+
+    # an angled junction: the line is skewed 20 degrees to the eastbound lane's normal
+    a = math.radians(20.0)
+    true = np.array([[0.0, 0.0], [3.5 * math.sin(a), 3.5 * math.cos(a)]])
+    stale = true + np.array([-4.0, 0.0])  # the map has it 4 m back along the lane (heading east)
+    u = (stale[1] - stale[0]) / 3.5
+    n = np.array([-u[1], u[0]])
+    # the true line crosses the stale line's centre normal at this signed distance
+    t = np.linalg.solve(np.column_stack([n, -(true[1] - true[0])]), true[0] - stale.mean(axis=0))[0]
+    out, off = _shifted(stale, t, 0.0, heading_rad=0.0)
+    assert np.abs(out - true).max() < 1e-6 and off == pytest.approx((4.0, 0.0))
+    out_no_heading, _ = _shifted(stale, t, 0.0)  # without a heading: perpendicular, which slides it along
+    assert np.abs(out_no_heading.mean(axis=0) - true.mean(axis=0)).max() > 0.5
