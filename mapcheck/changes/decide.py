@@ -61,6 +61,7 @@ class DecisionParams:
     max_through_evidence: int = 2  # drive-throughs counted at most (they are not independent of the route)
     duplicate_perp_m: float = 2.5  # a new cluster this close along a known line is more of that line's paint
     min_new_length_m: float = 1.5  # a stop line spans at least half a lane
+    close_bins: int = 1  # "missing" needs an observation in the first this many range bins (or a drive-through)
 
 
 @dataclass(frozen=True)
@@ -127,15 +128,14 @@ def _frames(obs: Sequence[Observation]) -> tuple[tuple[str, ...], int | None, in
 
 
 def _shifted(
-    xy: FloatArray, perp_m: float, angle_deg: float, heading_rad: float = math.nan
+    xy: FloatArray, perp_m: float, angle_deg: float, centre_hint: FloatArray | None = None
 ) -> tuple[FloatArray, tuple[float, float]]:
     """The map line carried onto the observed line.
 
     ``perp_m`` is where the observed line crosses the map line's centre normal (left positive), ``angle_deg``
-    its rotation. The map line is rotated about its midpoint and moved along the driving direction
-    ``heading_rad`` (a repainted line still spans its lane) until its midpoint lies on the observed line; without
-    a heading, to the observed line's point nearest the midpoint. Returns the new polyline and the midpoint's
-    offset vector.
+    its rotation. The map line is rotated about its midpoint and placed on the observed line with its midpoint
+    at ``centre_hint`` projected onto that line (where whole-line detections put the paint's middle), else at
+    the observed line's point nearest the old midpoint. Returns the new polyline and the midpoint's offset.
     """
     d = xy[-1] - xy[0]
     u = d / max(float(np.hypot(*d)), 1e-9)
@@ -145,13 +145,8 @@ def _shifted(
     rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
     u_obs = rot @ u
     crossing = mid + perp_m * n
-    centre = crossing + float((mid - crossing) @ u_obs) * u_obs
-    if math.isfinite(heading_rad):
-        h = np.array([math.cos(heading_rad), math.sin(heading_rad)])
-        m = np.column_stack([h, -u_obs])
-        if abs(float(np.linalg.det(m))) > 0.3:  # the lane crosses the line clearly enough to intersect
-            s_h = float(np.linalg.solve(m, crossing - mid)[0])
-            centre = mid + s_h * h
+    ref = mid if centre_hint is None else np.asarray(centre_hint, dtype=np.float64)
+    centre = crossing + float((ref - crossing) @ u_obs) * u_obs
     off = centre - mid
     out = (xy - mid) @ rot.T + centre
     return out, (float(off[0]), float(off[1]))
@@ -175,14 +170,16 @@ NEAR_FIT_M = 15.0  # moved lines are fitted to the detections within this range 
 NEAR_FIT_MIN = 5  # ... or to the nearest this many
 
 
-def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float, float]:
-    """(perp_m, angle_deg) of the line through all the detections' endpoints (total least squares).
+def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float, float, FloatArray | None]:
+    """(perp_m, angle_deg, centre) of the line through the detections' endpoints (total least squares).
 
     Each frame sees the paint from elsewhere and often only in part, but every detection lies on it: one fit over
     the nearest ones (within NEAR_FIT_M, at least NEAR_FIT_MIN) fixes its orientation better than the median of
     per-frame angles. ``perp_m`` is where the
     fitted line crosses the map line's centre normal (left positive); ``angle_deg`` its angle to the map line.
-    Falls back to the medians with fewer than two detections.
+    ``centre`` is the median midpoint of those near detections that cover at least 80 % of the map line's
+    length (whole views of the paint; None when there are none). Falls back to the medians with fewer than two
+    detections.
     """
     medians = (float(np.median([_perp_at_centre(o) for o in obs])), float(np.median([o.angle_deg for o in obs])))
     # Detections far away come out rotated (up to several degrees at 30-50 m): fit the nearest ones.
@@ -190,7 +187,10 @@ def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float
     reach = max(NEAR_FIT_M, float(ranges[min(len(ranges), NEAR_FIT_MIN) - 1])) if len(ranges) else 0.0
     dets = [o.detection for o in obs if o.detection is not None and o.range_m <= reach]
     if len(dets) < 2:
-        return medians
+        return (*medians, None)
+    length = float(np.hypot(*(map_xy[-1] - map_xy[0])))
+    whole = [dd.mean(axis=0) for dd in dets if float(np.hypot(*(dd[1] - dd[0]))) >= 0.8 * length]
+    hint = np.median(np.array(whole), axis=0) if whole else None
     pts = np.concatenate(dets).reshape(-1, 2)
     c = pts.mean(axis=0)
     _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
@@ -201,13 +201,13 @@ def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float
         v = -v
     ang = math.degrees(math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u @ v)))
     if abs(ang) > 20.0:  # a fit that disagrees this much with the matches is not trusted
-        return medians
+        return (*medians, hint)
     n = np.array([-u[1], u[0]])
     mid = ref.mean(axis=0)
     # the fitted line c + s v meets the centre normal mid + t n: solve for t
     a = np.column_stack([n, -v])
     t = float(np.linalg.solve(a, c - mid)[0])
-    return t, ang
+    return t, ang, hint
 
 
 def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
@@ -244,8 +244,8 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         moved_mask = [o in consistent for o in obs]
         p_moved = posterior(bins, moved_mask, rates)
         if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
-            perp_c, ang = _fit_observed(sl.xy_m, consistent)
-            new_xy, off = _shifted(sl.xy_m, perp_c, ang, sl.heading_rad)
+            perp_c, ang, hint = _fit_observed(sl.xy_m, consistent)
+            new_xy, off = _shifted(sl.xy_m, perp_c, ang, hint)
             return replace(
                 base,
                 finding="moved",
@@ -260,7 +260,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         hits = [o for o in obs if o.matched and abs(_perp_at_centre(o)) <= p.moved_threshold_m]
         perp = float(np.median([_perp_at_centre(o) for o in hits])) if hits else 0.0
         ang = float(np.median([o.angle_deg for o in hits])) if hits else 0.0
-        obs_xy, off = _shifted(sl.xy_m, perp, ang, sl.heading_rad)
+        obs_xy, off = _shifted(sl.xy_m, perp, ang)
         return replace(
             base,
             finding="confirmed",
@@ -278,6 +278,12 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
                 base,
                 confidence=p_here,
                 note=f"paint not detected, but traffic stopped at the line in {stops} frames: worn paint?",
+            )
+        if not throughs and not any(o.bin < p.close_bins for o in obs):
+            return replace(
+                base,
+                confidence=p_here,
+                note="not detected, but never seen within 10 m, where even worn paint shows: worn paint?",
             )
         misses = [o for o in obs if not o.matched]
         misses.sort(key=lambda o: o.range_m)
@@ -501,7 +507,7 @@ def decide(
         n = np.array([-u[1], u[0]])
         perp = float((best.observed_xy_m.mean(axis=0) - mid) @ n)
         ang = signed_angle_deg(ref, best.observed_xy_m)
-        new_xy, off = _shifted(f.map_xy_m, perp, ang, acc.hdmap.stop_lines[sid].heading_rad)
+        new_xy, off = _shifted(f.map_xy_m, perp, ang, best.observed_xy_m.mean(axis=0))
         findings[sid] = Finding(
             "moved",
             sid,

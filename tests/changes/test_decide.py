@@ -17,14 +17,15 @@ from ..hdmap.osm_fixtures import OsmBuilder, crossing
 
 
 def _frames(truth: list[np.ndarray], seed: int, passes: int = 2) -> list[FrameDetections]:
-    """Ego drives east then north through the crossing; detections of truth lines within 45 m, recall 0.8."""
+    """Ego drives east then north through the crossing (to 12 m past its centre); detections of truth lines within
+    45 m, recall 0.8."""
     rng = np.random.default_rng(seed)
     spec = GridSpec()
     out = []
     for p in range(passes):
         for heading, start in ((0.0, np.array([-70.0, -1.75])), (math.pi / 2, np.array([1.75, -70.0]))):
             u = np.array([math.cos(heading), math.sin(heading)])
-            for k in range(25):
+            for k in range(33):
                 pos = start + u * (k * 2.5)
                 pose = SE2(float(pos[0]), float(pos[1]), heading)
                 dets = []
@@ -286,7 +287,7 @@ def test_a_rotated_move_lands_on_the_true_centre() -> None:
     assert np.abs(out - true).max() < 0.05
 
 
-def test_a_skewed_line_moves_along_its_lane() -> None:
+def test_a_skewed_line_lands_where_whole_detections_put_it() -> None:
     from mapcheck.changes.decide import _shifted
 
     # an angled junction: the line is skewed 20 degrees to the eastbound lane's normal
@@ -297,7 +298,22 @@ def test_a_skewed_line_moves_along_its_lane() -> None:
     n = np.array([-u[1], u[0]])
     # the true line crosses the stale line's centre normal at this signed distance
     t = np.linalg.solve(np.column_stack([n, -(true[1] - true[0])]), true[0] - stale.mean(axis=0))[0]
-    out, off = _shifted(stale, t, 0.0, heading_rad=0.0)
+    # whole-line detections put the paint's middle here (with noise across the line)
+    out, off = _shifted(stale, t, 0.0, centre_hint=true.mean(axis=0) + 0.05 * n)
     assert np.abs(out - true).max() < 1e-6 and off == pytest.approx((4.0, 0.0))
-    out_no_heading, _ = _shifted(stale, t, 0.0)  # without a heading: perpendicular, which slides it along
-    assert np.abs(out_no_heading.mean(axis=0) - true.mean(axis=0)).max() > 0.5
+    out_no_hint, _ = _shifted(stale, t, 0.0)  # without one: perpendicular, which slides a skewed line along
+    assert np.abs(out_no_hint.mean(axis=0) - true.mean(axis=0)).max() > 0.5
+
+
+def test_missing_needs_a_close_look(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    strong = DetectionRates(recall=(0.95,) * 5, precision=(0.95,) * 5)
+    east = [f for f in _frames([], seed=9, passes=2) if f.map_T_ego.yaw_rad == 0.0]
+    far = [f for f in east if f.map_T_ego.x_m <= -25.0]  # stop0 (x = -8) never closer than 17 m
+    results = {}
+    for name, frames in (("far", far), ("close", east)):
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(frames)
+        results[name] = next(f for f in decide(acc, strong) if f.stop_line_id == ids["stop0"])
+    assert results["far"].finding == "unobserved" and "within 10 m" in results["far"].note
+    assert results["close"].finding == "missing"
