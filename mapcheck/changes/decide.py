@@ -62,6 +62,7 @@ class DecisionParams:
     duplicate_perp_m: float = 2.5  # a new cluster this close along a known line is more of that line's paint
     min_new_length_m: float = 1.5  # a stop line spans at least half a lane
     close_bins: int = 1  # "missing" needs an observation in the first this many range bins (or a drive-through)
+    min_worn_moved: int = 3  # consistent detections that make a rarely seen line with traffic at it "moved"
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,15 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         spread = float(np.median(np.abs(perps - med)))
         moved_mask = [o in consistent for o in obs]
         p_moved = posterior(bins, moved_mask, rates)
-        if p_moved >= p.decide_p and spread <= p.max_offset_spread_m and p_moved > p_here:
+        stops = sum(o.traffic_stop for o in obs)
+        # Worn paint that moved: rarely detected, but always at one offset, never here, and traffic stops there.
+        worn_moved = (
+            len(consistent) >= p.min_worn_moved
+            and p_here <= 1.0 - p.decide_p
+            and stops >= p.min_traffic_stops
+            and p_moved > p_here
+        )
+        if (p_moved >= p.decide_p or worn_moved) and spread <= p.max_offset_spread_m and p_moved > p_here:
             perp_c, ang, hint = _fit_observed(sl.xy_m, consistent)
             new_xy, off = _shifted(sl.xy_m, perp_c, ang, hint)
             return replace(
@@ -255,6 +264,10 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
                 offset_xy_m=off,
                 angle_deg=ang,
                 decisive_frames=tuple((o.log, o.stamp_ns) for o in consistent[:3]),
+                note="" if p_moved >= p.decide_p else (
+                    f"worn paint: detected {len(consistent)} times, always {abs(perp_c):.1f} m off; traffic "
+                    f"stopped there in {stops} frames"
+                ),
             )
     if p_here >= p.decide_p:
         hits = [o for o in obs if o.matched and abs(_perp_at_centre(o)) <= p.moved_threshold_m]

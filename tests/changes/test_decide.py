@@ -317,3 +317,25 @@ def test_missing_needs_a_close_look(scene: tuple[object, dict[str, int]]) -> Non
         results[name] = next(f for f in decide(acc, strong) if f.stop_line_id == ids["stop0"])
     assert results["far"].finding == "unobserved" and "within 10 m" in results["far"].note
     assert results["close"].finding == "missing"
+
+
+def test_worn_moved_line_with_traffic_is_moved(scene: tuple[object, dict[str, int]]) -> None:
+    hdmap, ids = scene
+    line0 = hdmap.stop_lines[ids["stop0"]].xy_m  # type: ignore[attr-defined]
+    moved = line0 + np.array([-1.8, 0.0])  # 1.8 m back along the eastbound lane, worn: seen in 4 frames
+    base = [f for f in _frames([], seed=10, passes=2) if f.map_T_ego.yaw_rad == 0.0]
+    seen = {base[k].stamp_ns for k in (12, 20, 40, 50)}
+    waiting = ((float(moved[:, 0].mean()) - 3.0, -1.75, 0.0),)
+    results = {}
+    for name, stopped in (("traffic", waiting), ("none", ())):
+        frames = [
+            FrameDetections(f.log, f.stamp_ns, f.map_T_ego,
+                            (Segment(moved[0], moved[1], "map", 0.7),) if f.stamp_ns in seen else (), stopped)
+            for f in base
+        ]
+        acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+        acc.add_frames(frames)
+        results[name] = next(f for f in decide(acc) if f.stop_line_id == ids["stop0"])
+    f = results["traffic"]
+    assert f.finding == "moved" and f.offset_m == pytest.approx(1.8, abs=0.1) and "worn" in f.note
+    assert results["none"].finding != "moved"
