@@ -122,6 +122,16 @@ class ReplayStats:
 
 
 STOPPED_MPS = 0.5
+VEHICLE_LABELS = (1, 2, 3)  # car, truck, bus
+
+
+def _vehicle_speeds(tracks: Any, grid: GridFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, speeds in m/s) of the tracked vehicles seen within a second of the grid's stamp."""
+    if tracks is None or not tracks.n or abs(grid.stamp_ns - tracks.stamp_ns) > 1_000_000_000:
+        return np.zeros(0, np.int64), np.zeros(0)
+    idx = np.flatnonzero(np.isin(tracks.label, VEHICLE_LABELS))
+    v = tracks.velocity_mps[idx]
+    return idx, np.hypot(v[:, 0], v[:, 1])
 
 
 def stopped_vehicles(tracks: Any, grid: GridFrame, prev: GridFrame | None) -> tuple[tuple[float, float, float], ...]:
@@ -130,12 +140,9 @@ def stopped_vehicles(tracks: Any, grid: GridFrame, prev: GridFrame | None) -> tu
     Tracked cars, trucks and buses slower than 0.5 m/s seen within the last second, and the ego when it moved
     slower than that since the previous grid.
     """
-    out: list[tuple[float, float, float]] = []
-    if tracks is not None and tracks.n and abs(grid.stamp_ns - tracks.stamp_ns) <= 1_000_000_000:
-        speed = np.hypot(tracks.velocity_mps[:, 0], tracks.velocity_mps[:, 1])
-        keep = (speed < STOPPED_MPS) & np.isin(tracks.label, (1, 2, 3))
-        for (x, y), yaw in zip(tracks.xy_m[keep], tracks.yaw_rad[keep], strict=True):
-            out.append((float(x), float(y), float(yaw)))
+    idx, speed = _vehicle_speeds(tracks, grid)
+    keep = idx[speed < STOPPED_MPS]
+    out = [(float(tracks.xy_m[k, 0]), float(tracks.xy_m[k, 1]), float(tracks.yaw_rad[k])) for k in keep]
     if prev is not None and grid.stamp_ns > prev.stamp_ns:
         a, b = prev.map_T_ego.to_se2(), grid.map_T_ego.to_se2()
         dt = (grid.stamp_ns - prev.stamp_ns) / 1e9
@@ -150,13 +157,13 @@ MOVING_MPS = 3.0
 
 def moving_vehicles(tracks: Any, grid: GridFrame) -> tuple[tuple[float, float, float, float, float], ...]:
     """Tracked cars, trucks and buses faster than MOVING_MPS at the grid's stamp: (id, x_m, y_m, vx, vy), map frame."""
-    if tracks is None or not tracks.n or abs(grid.stamp_ns - tracks.stamp_ns) > 1_000_000_000:
+    idx, speed = _vehicle_speeds(tracks, grid)
+    if not idx.shape[0]:
         return ()
-    v = tracks.velocity_mps
-    keep = np.flatnonzero((np.hypot(v[:, 0], v[:, 1]) > MOVING_MPS) & np.isin(tracks.label, (1, 2, 3)))
+    xy, v = tracks.xy_m, tracks.velocity_mps
     return tuple(
-        (float(tracks.track_id[k]), float(tracks.xy_m[k, 0]), float(tracks.xy_m[k, 1]), float(v[k, 0]), float(v[k, 1]))
-        for k in keep
+        (float(tracks.track_id[k]), float(xy[k, 0]), float(xy[k, 1]), float(v[k, 0]), float(v[k, 1]))
+        for k in idx[speed > MOVING_MPS]
     )
 
 

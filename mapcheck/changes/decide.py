@@ -176,8 +176,8 @@ def _fit_observed(map_xy: FloatArray, obs: Sequence[Observation]) -> tuple[float
 
     Each frame sees the paint from elsewhere and often only in part, but every detection lies on it: one fit over
     the nearest ones (within NEAR_FIT_M, at least NEAR_FIT_MIN) fixes its orientation better than the median of
-    per-frame angles. ``perp_m`` is where the
-    fitted line crosses the map line's centre normal (left positive); ``angle_deg`` its angle to the map line.
+    per-frame angles. ``perp_m`` is where the fitted line crosses the map line's centre normal (left
+    positive); ``angle_deg`` its angle to the map line.
     ``centre`` is the median midpoint of those near detections that cover at least 80 % of the map line's
     length (whole views of the paint; None when there are none). Falls back to the medians with fewer than two
     detections.
@@ -237,6 +237,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
     throughs = _drive_throughs(sid, acc, p)
     through_llr = min(throughs, p.max_through_evidence) * math.log(p.p_through_present / p.p_through_absent)
     p_here = posterior(bins, here, rates, extra_llr=through_llr)
+    stops = sum(o.traffic_stop for o in obs)
     if away:
         perps = np.array([_perp_at_centre(o) for o in away])
         med = float(np.median(perps))
@@ -244,7 +245,6 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
         spread = float(np.median(np.abs(perps - med)))
         moved_mask = [o in consistent for o in obs]
         p_moved = posterior(bins, moved_mask, rates)
-        stops = sum(o.traffic_stop for o in obs)
         # Worn paint that moved: rarely detected, but always at one offset, never here, and traffic stops there.
         worn_moved = (
             len(consistent) >= p.min_worn_moved
@@ -285,7 +285,6 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             decisive_frames=tuple((o.log, o.stamp_ns) for o in hits[:1]),
         )
     if p_here <= 1.0 - p.decide_p:
-        stops = sum(o.traffic_stop for o in obs)
         if stops >= p.min_traffic_stops:
             return replace(
                 base,

@@ -119,6 +119,12 @@ APPROACH_M = 15.0  # the stretch before a line over which a stop would show
 MAX_PAIR_S = 1.5  # two sightings of a moving vehicle this close in time bracket a crossing
 
 
+def _line_axes(seg: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """(midpoint, unit direction, half span + 0.5 m of slack) of a (2, 2) line."""
+    length = float(np.hypot(*(seg[1] - seg[0])))
+    return seg.mean(axis=0), (seg[1] - seg[0]) / max(length, 1e-9), 0.5 * length + 0.5
+
+
 def line_crossings(trace: FloatArray, seg: FloatArray, heading_rad: float) -> list[tuple[float, float]]:
     """(t_s, min speed over the APPROACH_M before) for each time ``trace`` (N, 3: t_s, x_m, y_m) crosses ``seg``.
 
@@ -128,15 +134,13 @@ def line_crossings(trace: FloatArray, seg: FloatArray, heading_rad: float) -> li
     if trace.shape[0] < 2 or not math.isfinite(heading_rad):
         return []
     h = np.array([math.cos(heading_rad), math.sin(heading_rad)])
-    length = float(np.hypot(*(seg[1] - seg[0])))
-    u = (seg[1] - seg[0]) / max(length, 1e-9)
-    rel = trace[:, 1:3] - seg.mean(axis=0)
+    mid, u, half = _line_axes(seg)
+    rel = trace[:, 1:3] - mid
     ahead, side = rel @ h, rel @ u
     step = np.diff(trace[:, 1:3], axis=0)
     step_m = np.hypot(step[:, 0], step[:, 1])
     dt = np.maximum(np.diff(trace[:, 0]), 1e-3)
     speed = step_m / dt
-    half = 0.5 * length + 0.5
     idx = np.flatnonzero((ahead[:-1] < 0) & (ahead[1:] >= 0) & (np.abs(side[1:]) <= half) & (step_m < 5.0))
     out = []
     for i in idx.tolist():
@@ -159,10 +163,7 @@ def vehicle_waiting(
     """
     if not stopped:
         return False
-    length = float(np.hypot(*(seg[1] - seg[0])))
-    u = (seg[1] - seg[0]) / max(length, 1e-9)
-    mid = seg.mean(axis=0)
-    half = 0.5 * length + 0.5
+    mid, u, half = _line_axes(seg)
     dirs = [heading_rad] if heading_rad is not None else [math.atan2(u[0], -u[1]), math.atan2(-u[0], u[1])]
     for x, y, yaw in stopped:
         rel = np.array([x, y]) - mid
@@ -197,6 +198,7 @@ class EvidenceAccumulator:
         self._map_segs = np.array(
             [Segment.from_polyline(self.hdmap.stop_lines[i].xy_m).as_array() for i in self._ids]
         ).reshape(-1, 2, 2)
+        self._seg_min, self._seg_max = self._map_segs.min(axis=1), self._map_segs.max(axis=1)
         for i in self._ids:
             self.observations.setdefault(i, [])
             self.crossings.setdefault(i, [])
@@ -242,7 +244,7 @@ class EvidenceAccumulator:
                 obs.along_offset_m = m.along_offset_m
                 obs.angle_deg = signed_angle_deg(self._map_segs[gi], d)
                 obs.detection = d.copy()
-            obs.traffic_stop = self._traffic_stops(sid, frame.stopped_xyh)
+            obs.traffic_stop = self._traffic_stops(int(gi), frame.stopped_xyh)
             self.observations[sid].append(obs)
         hidden = np.flatnonzero(~visible)
         if len(hidden) and len(det):
@@ -257,12 +259,12 @@ class EvidenceAccumulator:
             seg = frame.detections[j]
             self.candidates.append(Candidate(frame.log, frame.stamp_ns, det[j].copy(), float(seg.score)))
 
-    def _traffic_stops(self, sid: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
-        """A stationary vehicle 0.5-10 m upstream of the line, within its span, heading its way."""
-        sl = self.hdmap.stop_lines[sid]
-        if not math.isfinite(sl.heading_rad):
+    def _traffic_stops(self, k: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
+        """A stationary vehicle 0.5-10 m upstream of map line ``k`` (index into ``_ids``), heading its way."""
+        heading = self.hdmap.stop_lines[self._ids[k]].heading_rad
+        if not math.isfinite(heading):
             return False
-        return vehicle_waiting(self._map_segs[self._ids.index(sid)], sl.heading_rad, stopped)
+        return vehicle_waiting(self._map_segs[k], heading, stopped)
 
     def _vehicle_crossings(self, frame: FrameDetections) -> None:
         """A tracked vehicle moving (> 3 m/s) in two frames at most MAX_PAIR_S apart, on either side of a line.
@@ -285,14 +287,12 @@ class EvidenceAccumulator:
                 if not math.isfinite(heading):
                     continue
                 h = np.array([math.cos(heading), math.sin(heading)])
-                seg = self._map_segs[k]
-                mid = seg.mean(axis=0)
-                u = (seg[1] - seg[0]) / max(float(np.hypot(*(seg[1] - seg[0]))), 1e-9)
+                mid, u, half = _line_axes(self._map_segs[k])
                 sa, sb = float((a - mid) @ h), float((b - mid) @ h)
                 if not (sa < 0 <= sb) or float(step @ h) < 0.7 * float(np.hypot(*step)):
                     continue
                 t = -sa / (sb - sa)
-                if abs(float((a + t * step - mid) @ u)) <= 0.5 * float(np.hypot(*(seg[1] - seg[0]))) + 0.5:
+                if abs(float((a + t * step - mid) @ u)) <= half:
                     speed = min(float(np.hypot(vx, vy)), float(np.hypot(*step)) / ((frame.stamp_ns - prev[0]) / 1e9))
                     self.vehicle_crossings[sid].append(Crossing(frame.log, frame.stamp_ns, speed))
 
@@ -301,8 +301,7 @@ class EvidenceAccumulator:
         if not len(self._map_segs):
             return []
         lo, hi = np.minimum(a, b) - 2.0, np.maximum(a, b) + 2.0
-        smin, smax = self._map_segs.min(axis=1), self._map_segs.max(axis=1)
-        return np.flatnonzero(np.all(smax >= lo, axis=1) & np.all(smin <= hi, axis=1)).tolist()
+        return np.flatnonzero(np.all(self._seg_max >= lo, axis=1) & np.all(self._seg_min <= hi, axis=1)).tolist()
 
     def add_ego_trace(self, log: str, trace: FloatArray) -> None:
         """Record where the ego (N, 3: t_s, x_m, y_m, every sweep) drove over map stop lines, and how fast."""
