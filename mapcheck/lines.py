@@ -183,14 +183,35 @@ def _principal_axes(rc: FloatArray, lab: AnyArray, n_lab: int) -> tuple[FloatArr
     return np.column_stack([mr, mc]), axis, n
 
 
+Threshold = float | FloatArray  # one value, or one per cell (an (H, W) map, see ``threshold_map``)
+
+
+def threshold_map(spec: GridSpec, range_m: Sequence[float], thresholds: Sequence[float]) -> FloatArray:
+    """(H, W) per-cell threshold that depends on the cell's distance from the ego origin.
+
+    ``thresholds[k]`` holds at range ``range_m[k]`` (e.g. the range bins' centres); linear in between and
+    constant beyond the first and last, so a line crossing a bin edge is not cut by a step in the threshold.
+    """
+    r = np.asarray(range_m, dtype=np.float64)
+    t = np.asarray(thresholds, dtype=np.float64)
+    if r.ndim != 1 or r.shape != t.shape or r.size == 0 or np.any(np.diff(r) <= 0) or not np.all(np.isfinite(t)):
+        raise InputError(
+            f"range thresholds need increasing ranges and as many finite thresholds, got {list(r)} / {list(t)}"
+        )
+    xy = spec.cell_centers_ego()
+    dist = np.hypot(xy[..., 0], xy[..., 1])
+    return np.interp(dist, r, t).astype(np.float64)
+
+
 def extract_segments_grid(
-    prob_or_mask: AnyArray, threshold: float = 0.5, min_pixels: int = 3, min_length_cells: float = 0.0
+    prob_or_mask: AnyArray, threshold: Threshold = 0.5, min_pixels: int = 3, min_length_cells: float = 0.0
 ) -> list[Segment]:
     """Segments in the grid frame ((row, col), cells) from an (H, W) probability map or boolean mask.
 
-    Cells with value >= ``threshold`` (or True) are foreground; 8-connected components with at least
-    ``min_pixels`` cells each give one segment along their PCA major axis, from the smallest to the largest
-    projection of the component's cell centres onto that axis; ``score`` is the mean value over the component.
+    Cells with value >= ``threshold`` (a float, or an (H, W) per-cell map) or True are foreground;
+    8-connected components with at least ``min_pixels`` cells each give one segment along their PCA major axis,
+    from the smallest to the largest projection of the component's cell centres onto that axis; ``score`` is
+    the mean value over the component.
     Components are returned in label order (raster order of their first cell): deterministic.
     """
     img = np.asarray(prob_or_mask)
@@ -221,7 +242,7 @@ def extract_segments_grid(
 
 
 def extract_segments(
-    prob_or_mask: AnyArray, spec: GridSpec, threshold: float = 0.5, min_pixels: int = 3, min_length_m: float = 0.0
+    prob_or_mask: AnyArray, spec: GridSpec, threshold: Threshold = 0.5, min_pixels: int = 3, min_length_m: float = 0.0
 ) -> list[Segment]:
     """Segments in the ego frame (metres) from an (H, W) probability map or mask on ``spec``'s grid."""
     if tuple(np.shape(prob_or_mask)) != spec.shape:
@@ -322,7 +343,7 @@ def merge_segments(
 def mask_to_segments(
     prob_or_mask: AnyArray,
     spec: GridSpec,
-    threshold: float = 0.5,
+    threshold: Threshold = 0.5,
     min_pixels: int = 3,
     min_length_m: float = 1.0,
     merge_dist_m: float = 0.3,

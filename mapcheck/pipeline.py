@@ -30,7 +30,7 @@ from mapcheck.geo import SE2
 from mapcheck.grid.fusion import Fuser, GridFrame
 from mapcheck.hdmap import HDMap
 from mapcheck.io import atomic_dir
-from mapcheck.lines import Segment, mask_to_segments
+from mapcheck.lines import Segment, Threshold, mask_to_segments, threshold_map
 from mapcheck.typing import FloatArray
 
 CACHE_VERSION = "5"
@@ -167,13 +167,22 @@ def moving_vehicles(tracks: Any, grid: GridFrame) -> tuple[tuple[float, float, f
     )
 
 
-def model_threshold(predictor: Any, config: Config) -> float:
-    """The segmentation threshold: config ``model.threshold`` if > 0, else the checkpoint's tuned one, else 0.5."""
+def model_threshold(predictor: Any, config: Config) -> Threshold:
+    """The segmentation threshold: config ``model.threshold`` if > 0; else the checkpoint's tuned one.
+
+    A checkpoint may carry ``inference.threshold_by_range`` (``{"range_m": [...], "threshold": [...]}``, tuned
+    per range bin on validation towns): that gives a per-cell map (``lines.threshold_map``). Else its scalar
+    ``inference.threshold``, else 0.5.
+    """
     t = float(config.get("model", "threshold"))
     if t > 0:
         return t
     meta = getattr(getattr(predictor, "checkpoint", None), "meta", {}) or {}
-    return float((meta.get("inference") or {}).get("threshold", 0.5))
+    inference = meta.get("inference") or {}
+    by_range = inference.get("threshold_by_range")
+    if by_range:
+        return threshold_map(predictor.spec, by_range["range_m"], by_range["threshold"])
+    return float(inference.get("threshold", 0.5))
 
 
 def iter_predictions(

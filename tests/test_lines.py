@@ -19,6 +19,7 @@ from mapcheck.lines import (
     mean_perp_distance,
     merge_segments,
     segments_to_array,
+    threshold_map,
 )
 
 SPEC = GridSpec()
@@ -149,6 +150,30 @@ def test_score_is_mean_probability_and_threshold() -> None:
     assert segs[0].score == pytest.approx((20 * 0.9 + 10 * 0.6) / 30)
     assert segs[0].n_pixels == 30
     assert len(extract_segments(prob, SPEC, threshold=0.3)) == 2
+
+
+def test_threshold_map_by_range() -> None:
+    tmap = threshold_map(SPEC, [5.0, 45.0], [0.9, 0.5])
+    assert tmap.shape == SPEC.shape
+    xy = SPEC.cell_centers_ego()
+    dist = np.hypot(xy[..., 0], xy[..., 1])
+    assert np.allclose(tmap[dist <= 5.0], 0.9)
+    assert np.allclose(tmap[dist >= 45.0], 0.5)
+    mid = (dist > 24.9) & (dist < 25.1)
+    assert np.allclose(tmap[mid], 0.7, atol=0.01)
+    # a faint far line (p = 0.6) passes the per-range threshold but not the near one; a near one does not
+    prob = np.zeros(SPEC.shape)
+    rc_far = SPEC.ego_to_cell(np.array([[47.0, -3.0], [47.0, 3.0]]))
+    rc_near = SPEC.ego_to_cell(np.array([[3.0, -3.0], [3.0, 3.0]]))
+    for rc in (rc_far, rc_near):
+        r = int(rc[0, 0])
+        c0, c1 = sorted(int(v) for v in rc[:, 1])
+        prob[r, c0:c1] = 0.6
+    segs = extract_segments(prob, SPEC, threshold=tmap)
+    assert len(segs) == 1 and segs[0].midpoint[0] == pytest.approx(47.0, abs=0.3)
+    assert len(extract_segments(prob, SPEC, threshold=0.9)) == 0
+    with pytest.raises(InputError, match="increasing"):
+        threshold_map(SPEC, [45.0, 5.0], [0.5, 0.9])
 
 
 def test_grid_frame_segments_and_filters() -> None:

@@ -36,3 +36,29 @@ def test_iter_predictions_passes_channel_names(tmp_path: Path) -> None:
     pred = _MarkingsOnly()
     out = list(iter_predictions(LogInput((log,)), pred, Config.default(), ReplayStats()))
     assert out and pred.seen and all("markings" in c for c in pred.seen)
+
+
+class _Meta:
+    def __init__(self, inference: dict[str, object]) -> None:
+        self.meta = {"inference": inference}
+
+
+class _Tuned:
+    spec = GridSpec()
+
+    def __init__(self, inference: dict[str, object]) -> None:
+        self.checkpoint = _Meta(inference)
+
+
+def test_model_threshold_sources() -> None:
+    from mapcheck.pipeline import model_threshold
+
+    cfg = Config.default()
+    assert model_threshold(_Tuned({"threshold": 0.8}), cfg) == 0.8
+    assert model_threshold(_Tuned({}), cfg) == 0.5
+    by_range = {"range_m": [5.0, 45.0], "threshold": [0.9, 0.6]}
+    tmap = model_threshold(_Tuned({"threshold": 0.8, "threshold_by_range": by_range}), cfg)
+    assert isinstance(tmap, np.ndarray) and tmap.shape == GridSpec().shape
+    assert float(tmap.min()) == 0.6 and float(tmap.max()) == 0.9
+    # a threshold in the config wins over what the checkpoint says
+    assert model_threshold(_Tuned({"threshold_by_range": by_range}), cfg.merged({"model": {"threshold": 0.7}})) == 0.7

@@ -208,8 +208,13 @@ def record_metrics(path: str | Path, metrics: dict[str, Any]) -> Path:
 
     The sidecar JSON is what loaders read first; the copy embedded in the weights file keeps the training metrics.
     """
+    return update_meta(path, "metrics", metrics)
+
+
+def update_meta(path: str | Path, section: str, values: dict[str, Any]) -> Path:
+    """Merge ``values`` into one section (``metrics``, ``inference``) of a checkpoint's sidecar JSON, atomically."""
     w_path, m_path = checkpoint_paths(path)
     meta = _read_meta(w_path, m_path)
-    meta["metrics"] = {**meta.get("metrics", {}), **metrics}
+    meta[section] = {**(meta.get(section) or {}), **values}
     write_text_atomic(m_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return m_path
