@@ -1,6 +1,7 @@
 """Fusion time per sweep (one core) for synthetic 32-beam and 128-beam sweeps, and replay + fusion real-time factor.
 
     .venv/bin/python benchmarks/bench_fusion.py [--sweeps 40] [--replay-seconds 10] [--no-replay] [--log LOG]
+        [--repeat N] [--logs-only]
 
 Single-threaded: OMP/OpenBLAS/MKL threads and OpenCV threads are set to 1 before anything is imported.
 The scene is a street canyon (buildings both sides, parked cars, paint) with three moving cars; the ego drives
@@ -88,16 +89,17 @@ def bench(label: str, fr: list[SensorFrame]) -> None:
     )
 
 
-def replay_and_fuse(log: Path, label: str) -> None:
+def replay_and_fuse(log: Path, label: str, prefetch: bool = True) -> float:
     """Wall time of open_log + frames() + Fuser.update over a whole log, against the log's duration."""
     from mapcheck.config import Config
     from mapcheck.logs.replay import open_log
 
     t = time.perf_counter()
     t_fuse, count, pts = 0.0, 0, 0
+    label = f"{label} ({'replay in a second process' if prefetch else 'in-process replay'})"
     with open_log(str(log), Config.default()) as rep:
         f = Fuser()
-        for x in rep.frames():
+        for x in rep.frames(prefetch=prefetch):
             a = time.perf_counter()
             f.update(x)
             t_fuse += time.perf_counter() - a
@@ -108,6 +110,7 @@ def replay_and_fuse(log: Path, label: str) -> None:
         f"replay+fusion {label}: {count} sweeps ({pts / max(count, 1):.0f} pts), {log_s:.1f} s of log in "
         f"{wall:.2f} s wall (fusion {t_fuse:.2f} s, replay+open {wall - t_fuse:.2f} s) = {log_s / wall:.1f}x real time"
     )
+    return log_s / wall
 
 
 def bench_replay(seconds: float) -> None:
@@ -133,15 +136,23 @@ def main() -> None:
     ap.add_argument("--replay-seconds", type=float, default=10.0)
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--log", action="append", default=[], help="also replay+fuse this log (e.g. a simulated drive)")
+    ap.add_argument("--repeat", type=int, default=1, help="replay+fuse each --log this often, both ways interleaved")
+    ap.add_argument("--logs-only", action="store_true", help="only the --log runs (no synthetic figures)")
     a = ap.parse_args()
-    for beams, n_az in ((32, 1024), (128, 1800)):
+    for beams, n_az in () if a.logs_only else ((32, 1024), (128, 1800)):
         fr = frames(a.sweeps, beams, n_az)
         bench(f"{beams}-beam x {n_az} (log tracks)", fr)
         bench(f"{beams}-beam x {n_az} (derived tracks)", without_tracks(fr))
-    if not a.no_replay:
+    if not (a.no_replay or a.logs_only):
         bench_replay(a.replay_seconds)
     for p in a.log:
-        replay_and_fuse(Path(p), Path(p).name)
+        factors: dict[bool, list[float]] = {True: [], False: []}
+        for _ in range(a.repeat):
+            for prefetch in (False, True):
+                factors[prefetch].append(replay_and_fuse(Path(p), Path(p).name, prefetch))
+        for prefetch, xs in factors.items():
+            print(f"{Path(p).name} {'second process' if prefetch else 'in-process'}: median "
+                  f"{statistics.median(xs):.1f}x real time over {len(xs)} runs ({', '.join(f'{x:.1f}' for x in xs)})")
 
 
 if __name__ == "__main__":

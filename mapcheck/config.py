@@ -41,6 +41,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "map_frame": "map",
         "base_frame": "base_link",
         "lidar_extrinsic": "",  # "" = from /tf_static; else "x,y,z,roll_deg,pitch_deg,yaw_deg" base_link -> lidar
+        "prefetch": True,  # replay in a second process, overlapping fusion (logs/prefetch.py); same frames
     },
     "grid": {
         "resolution_m": 0.26,

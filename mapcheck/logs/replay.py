@@ -255,13 +255,24 @@ class LogReplay:
                 self._run_issues.warn("decode_error", f"{topic}: sweep at {stamp / 1e9:.3f} s: {exc.message}",
                                       topic=topic, stamp_ns=stamp, skipped_frames=1)
 
-    def frames(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[SensorFrame]:
-        """Time-aligned SensorFrames, one per usable lidar sweep with stamp in [start_ns, end_ns]."""
+    def frames(self, start_ns: int | None = None, end_ns: int | None = None,
+               prefetch: bool | None = None) -> Iterator[SensorFrame]:
+        """Time-aligned SensorFrames, one per usable lidar sweep with stamp in [start_ns, end_ns].
+
+        ``prefetch`` (default: config ``logs.prefetch``) replays in a second process where one can be forked
+        (:mod:`mapcheck.logs.prefetch`); the frames and issues are the same either way.
+        """
+        from mapcheck.logs import prefetch as pf
         from mapcheck.logs.framing import run_frames
 
         self.roles.require("lidar", self.where)
         self._need_pose()
         self._run_issues = IssueLog()
+        if prefetch is None:
+            prefetch = bool(self.config.get("logs", "prefetch"))
+        if prefetch and pf.available():
+            yield from pf.prefetch_frames(self, start_ns, end_ns)
+            return
         self.dynamic_tf_needed = True
         yield from run_frames(self, start_ns, end_ns, decode=True)
 

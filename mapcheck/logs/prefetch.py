@@ -1,0 +1,172 @@
+"""Replay in a second process: reading, deserializing and decoding overlap with fusion on another core.
+
+``prefetch_frames(replay, ...)`` forks a child that opens the same log with the same config and runs
+``LogReplay.frames``; each SensorFrame is pickled with out-of-band buffers (protocol 5) into a slot of a shared
+memory ring, so the arrays cross with one copy out on the parent's side; camera layers repeated across frames
+(the latest layer rides along with every sweep) cross once and are looked up by (name, stamp) after that.
+The frames, their order and the run's issues are exactly those of the in-process replay.
+
+Used only where ``fork`` exists and this process may have children; otherwise the replay runs in-process.
+"""
+
+from __future__ import annotations
+
+import io
+import multiprocessing as mp
+import pickle
+from collections.abc import Iterator
+from multiprocessing.shared_memory import SharedMemory
+from typing import TYPE_CHECKING, Any
+
+from mapcheck.errors import LogError, MapcheckError
+from mapcheck.logs.types import GroundLayer, SensorFrame
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+
+    from mapcheck.logs.replay import LogReplay
+
+N_SLOTS = 4
+SLOT_BYTES = 24 << 20  # a 128-beam sweep with all fields and two camera layers is ~8 MB
+_CACHE_MAX = 64  # camera layers known to both sides before both prune to the current frame's
+
+
+def available() -> bool:
+    """True when a child process can be forked here (Linux/macOS, not inside a daemonic worker)."""
+    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+
+
+class _Pickler(pickle.Pickler):
+    """Sends each camera layer once; later frames refer to it by (name, stamp)."""
+
+    def __init__(self, file: io.BytesIO, sent: set[tuple[str, int]], buffers: list[pickle.PickleBuffer]) -> None:
+        super().__init__(file, protocol=5, buffer_callback=buffers.append)
+        self.sent = sent
+        self.new: list[tuple[str, int]] = []
+
+    def persistent_id(self, obj: Any) -> Any:  # noqa: ANN401 - pickle's protocol
+        if isinstance(obj, GroundLayer):
+            key = (obj.name, obj.stamp_ns)
+            if key in self.sent:
+                return key
+            self.new.append(key)
+        return None
+
+
+class _Unpickler(pickle.Unpickler):
+    def __init__(self, file: io.BytesIO, cache: dict[tuple[str, int], GroundLayer], buffers: list[Any]) -> None:
+        super().__init__(file, buffers=buffers)
+        self.cache = cache
+
+    def persistent_load(self, pid: Any) -> Any:  # noqa: ANN401 - pickle's protocol
+        return self.cache[tuple(pid)]
+
+
+def _buf(shm: SharedMemory) -> memoryview:
+    buf = shm.buf
+    assert buf is not None
+    return buf
+
+
+def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
+           free: Any) -> None:
+    """Child process: run the replay, put each frame into the next free slot, then send the run's issues."""
+    from mapcheck.logs.replay import LogReplay
+
+    shm = SharedMemory(name=shm_name)
+    ring = _buf(shm)
+    replay: LogReplay | None = None
+    try:
+        # Its own files: descriptors (and SQLite connections) inherited through fork must not be shared.
+        replay = LogReplay(parent.paths, parent.config, parent.map_frame)
+        sent: set[tuple[str, int]] = set()
+        slot = 0
+        for frame in replay.frames(start_ns, end_ns, prefetch=False):
+            buffers: list[pickle.PickleBuffer] = []
+            head = io.BytesIO()
+            p = _Pickler(head, sent, buffers)
+            p.dump(frame)
+            sent.update(p.new)
+            if len(sent) > _CACHE_MAX:  # the parent prunes its cache at the same frame, to the same keys
+                sent = {(g.name, g.stamp_ns) for g in frame.ground.values()}
+            raws = [b.raw() for b in buffers]
+            sizes = [r.nbytes for r in raws]
+            if sum(sizes) <= SLOT_BYTES:
+                free.acquire()
+                base = slot * SLOT_BYTES
+                off = base
+                for r in raws:
+                    ring[off:off + r.nbytes] = r
+                    off += r.nbytes
+                conn.send(("frame", head.getvalue(), slot, sizes))
+                slot = (slot + 1) % N_SLOTS
+            else:  # an oversized frame goes through the pipe
+                conn.send(("inline", head.getvalue(), [bytes(r) for r in raws]))
+        conn.send(("end", pickle.dumps((replay._run_issues, replay.stats, replay.map_frame))))
+    except MapcheckError as exc:
+        conn.send(("error", type(exc).__name__, exc.what, exc.where, exc.hint))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(("error", "RunError", f"replay failed: {type(exc).__name__}: {exc}", parent.where, None))
+    finally:
+        if replay is not None:
+            replay.close()
+        ring.release()
+        shm.close()
+        conn.close()
+
+
+def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
+                    end_ns: int | None = None) -> Iterator[SensorFrame]:
+    """``replay.frames(start_ns, end_ns)`` with the replay in a forked child; the run's issues land in ``replay``."""
+    import mapcheck.errors as errors
+
+    ctx = mp.get_context("fork")
+    shm = SharedMemory(create=True, size=N_SLOTS * SLOT_BYTES)
+    recv, send = ctx.Pipe(duplex=False)
+    free = ctx.Semaphore(N_SLOTS)
+    proc = ctx.Process(target=_child, args=(replay, start_ns, end_ns, send, shm.name, free), daemon=True)
+    proc.start()
+    send.close()
+    cache: dict[tuple[str, int], GroundLayer] = {}
+    ring = _buf(shm)
+    try:
+        while True:
+            try:
+                msg = recv.recv()
+            except EOFError:
+                raise LogError("the replay process ended without a result", where=replay.where,
+                               hint="rerun with [logs] prefetch = false to replay in-process") from None
+            kind = msg[0]
+            if kind == "end":  # the state a run leaves on the replay: issues, buffer peaks, a GNSS map frame
+                replay._run_issues, replay.stats, replay.map_frame = pickle.loads(msg[1])
+                return
+            if kind == "error":
+                cls = getattr(errors, msg[1], errors.RunError)
+                raise cls(msg[2], where=msg[3], hint=msg[4])
+            if kind == "frame":
+                _, head, slot, sizes = msg
+                off = slot * SLOT_BYTES
+                blob = bytearray(ring[off:off + sum(sizes)])
+                free.release()
+                view = memoryview(blob)
+                buffers: list[Any] = []
+                pos = 0
+                for n in sizes:
+                    buffers.append(view[pos:pos + n])
+                    pos += n
+            else:
+                _, head, buffers = msg
+            frame = _Unpickler(io.BytesIO(head), cache, buffers).load()
+            for g in frame.ground.values():
+                cache[(g.name, g.stamp_ns)] = g
+            if len(cache) > _CACHE_MAX:
+                cache = {(g.name, g.stamp_ns): g for g in frame.ground.values()}
+            yield frame
+    finally:
+        if proc.is_alive():
+            proc.terminate()
+        proc.join()
+        recv.close()
+        ring.release()
+        shm.close()
+        shm.unlink()
