@@ -89,11 +89,21 @@ def bench(label: str, fr: list[SensorFrame]) -> None:
     )
 
 
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) CPU ticks from /proc/stat (Linux; zeros elsewhere): how much the hypervisor took."""
+    try:
+        vals = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except OSError:
+        return 0, 0
+    return (vals[7] if len(vals) > 7 else 0), sum(vals)
+
+
 def replay_and_fuse(log: Path, label: str, prefetch: bool = True) -> float:
     """Wall time of open_log + frames() + Fuser.update over a whole log, against the log's duration."""
     from mapcheck.config import Config
     from mapcheck.logs.replay import open_log
 
+    steal0, total0 = cpu_ticks()
     t = time.perf_counter()
     t_fuse, count, pts = 0.0, 0, 0
     label = f"{label} ({'replay in a second process' if prefetch else 'in-process replay'})"
@@ -106,9 +116,12 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True) -> float:
             count, pts = count + 1, pts + x.sweep.n_points
         log_s = rep.duration_s
     wall = time.perf_counter() - t
+    steal1, total1 = cpu_ticks()
+    steal = 100.0 * (steal1 - steal0) / max(total1 - total0, 1)
     print(
         f"replay+fusion {label}: {count} sweeps ({pts / max(count, 1):.0f} pts), {log_s:.1f} s of log in "
-        f"{wall:.2f} s wall (fusion {t_fuse:.2f} s, replay+open {wall - t_fuse:.2f} s) = {log_s / wall:.1f}x real time"
+        f"{wall:.2f} s wall (fusion {t_fuse:.2f} s, replay+open {wall - t_fuse:.2f} s) = {log_s / wall:.1f}x real "
+        f"time; CPU steal {steal:.0f} %"
     )
     return log_s / wall
 
