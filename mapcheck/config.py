@@ -74,6 +74,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+# Keys that change how a run is executed but never its results: left out of ``Config.digest``.
+NO_OUTPUT_EFFECT: frozenset[tuple[str, str]] = frozenset({("logs", "prefetch")})
+
+
 def _check(section: str, data: Mapping[str, Any], source: str) -> None:
     spec = DEFAULTS.get(section)
     if spec is None:
@@ -144,6 +148,7 @@ class Config:
         return tomli_w.dumps({k: dict(v) for k, v in self.values.items()})
 
     def digest(self) -> str:
-        """A stable hash of the values (for caches and reports)."""
-        blob = json.dumps(self.values, sort_keys=True, default=str).encode()
+        """A stable hash of the values that can change outputs (for caches and reports)."""
+        values = {s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT} for s, kv in self.values.items()}
+        blob = json.dumps(values, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

@@ -69,7 +69,9 @@ def _init_worker(model_path: str, threads: int) -> None:
 
 
 def _work(log: LogInput, config_values: dict[str, Any], snapshot_dir: Path) -> LogResult:
-    return process_log(log, _WORKER["predictor"], Config(config_values), snapshot_dir)
+    # The workers already fill the cores: no replay process of their own (same results, logs.prefetch).
+    values = {**config_values, "logs": {**config_values["logs"], "prefetch": False}}
+    return process_log(log, _WORKER["predictor"], Config(values), snapshot_dir)
 
 
 def validate(

@@ -32,6 +32,8 @@ def test_config_overlay_and_validation(tmp_path: Path, capsys: pytest.CaptureFix
     assert cfg.get("validate", "moved_threshold_m") == 1.0
     assert cfg.get("grid", "resolution_m") == 0.26
     assert cfg.digest() != Config.default().digest()
+    # how the replay runs (a second process or not) changes no result, so no cache is invalidated by it
+    assert Config.default().merged({"logs": {"prefetch": False}}).digest() == Config.default().digest()
     bad = tmp_path / "b.toml"
     bad.write_text("[grid]\nresolution = 0.2\n")
     with pytest.raises(ConfigError, match="grid.resolution"):
