@@ -1,7 +1,7 @@
 """Change detection against known truth on held-out simulated towns.
 
     .venv/bin/python benchmarks/bench_changes.py [--seeds 41 42 43 44 45] [--style irregular] [--model CKPT]
-        [--work DIR] [--duration 60] [--drives 2] [--near-radius 20] [--min-passes 2]
+        [--work DIR] [--duration 60] [--drives 2] [--near-radius 20] [--min-passes 2] [--sim-only]
 
 Per seed: a town of a style not used in training, drives with two passes, a stale map (moved / deleted /
 added lines) whose changes lie where the drives passed at least twice (the issue's protocol), `validate` at
@@ -47,6 +47,7 @@ def main() -> None:
     ap.add_argument("--drives", type=int, default=2)
     ap.add_argument("--near-radius", type=float, default=20.0, help="a change's place is within this of a trace")
     ap.add_argument("--min-passes", type=int, default=2, help="separate passes a change's place needs")
+    ap.add_argument("--sim-only", action="store_true", help="only simulate towns, drives and stale maps")
     ap.add_argument("--moved", type=int, default=None)
     ap.add_argument("--deleted", type=int, default=None)
     ap.add_argument("--added", type=int, default=None)
@@ -84,6 +85,9 @@ def main() -> None:
             near_xy_m=np.concatenate(trace_xy), near_t_s=np.concatenate(trace_t),
             near_radius_m=args.near_radius, min_passes=args.min_passes,
         )
+        if args.sim_only:
+            print(f"seed {seed}: simulated ({len(logs)} drives, {len(truth.get('changes', []))} changes)", flush=True)
+            continue
         t0 = time.perf_counter()
         res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, cache_dir=d / "cache")
         wall = time.perf_counter() - t0
