@@ -63,6 +63,8 @@ class DecisionParams:
     min_new_length_m: float = 1.5  # a stop line spans at least half a lane
     close_bins: int = 1  # "missing" needs an observation in the first this many range bins (or a drive-through)
     min_worn_moved: int = 3  # consistent detections that make a rarely seen line with traffic at it "moved"
+    close_worn_factor: float = 0.5  # worn paint within 10 m is detected at >= this fraction of the bin's recall
+    worn_floor_p: float = 1e-3  # below this P(every close look missed worn paint), waiting traffic is not "worn paint"
 
 
 @dataclass(frozen=True)
@@ -285,7 +287,7 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             decisive_frames=tuple((o.log, o.stamp_ns) for o in hits[:1]),
         )
     if p_here <= 1.0 - p.decide_p:
-        if stops >= p.min_traffic_stops:
+        if stops >= p.min_traffic_stops and worn_plausible(obs, rates, p):
             return replace(
                 base,
                 confidence=p_here,
@@ -308,6 +310,19 @@ def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: 
             note=note,
         )
     return replace(base, confidence=max(p_here, 1 - p_here), note="inconclusive")
+
+
+def worn_plausible(obs: Sequence[Observation], rates: DetectionRates, p: DecisionParams) -> bool:
+    """Could worn paint explain a line that was never detected? Not when it was missed often within 10 m.
+
+    Worn paint shows up close (tools/measure_faint.py: 0.95 of the bin's recall within 10 m on the validation
+    towns; ``close_worn_factor`` assumes half that), so k close misses have probability
+    (1 - recall[0] * close_worn_factor)^k if the paint is there; below ``worn_floor_p`` traffic waiting there
+    (vehicles also yield at junctions without a line) does not keep the line from "missing".
+    """
+    k = sum(1 for o in obs if o.bin == 0 and not o.matched)
+    r0 = min(max(rates.recall[0] * p.close_worn_factor, 0.0), 1.0)
+    return (1.0 - r0) ** k >= p.worn_floor_p
 
 
 STOP_SUBTYPES = frozenset({"traffic_sign", "right_of_way"})

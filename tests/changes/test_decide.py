@@ -116,12 +116,18 @@ def test_traffic_waiting_at_an_undetected_line_keeps_it_from_missing(scene: tupl
     sl = hdmap.stop_lines[ids["stop0"]]  # type: ignore[attr-defined]
     # eastbound approach: the line is at x = -8; a car waits 3 m before it, facing east
     waiting = ((float(sl.xy_m[:, 0].mean()) - 3.0, float(sl.xy_m[:, 1].mean()), 0.0),)
-    plain = _frames([], seed=4)
+    centre = sl.xy_m.mean(axis=0)
+    # one pass, and only two looks within 10 m (the ego then turned away): few close looks, as at a line that
+    # worn paint would explain
+    plain = [f for f in _frames([], seed=4, passes=1)
+             if np.hypot(*(f.map_T_ego.apply(np.zeros((1, 2)))[0] - centre)) > 7.0]
     with_traffic = [FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, waiting) for f in plain]
     results = {}
     for name, frames in (("plain", plain), ("traffic", with_traffic)):
         acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
         acc.add_frames(frames)
+        close = sum(o.bin == 0 for o in acc.observations[ids["stop0"]])
+        assert 1 <= close <= 6
         results[name] = next(f for f in decide(acc) if f.stop_line_id == ids["stop0"])
     assert results["plain"].finding == "missing"
     assert results["traffic"].finding == "unobserved" and "traffic" in results["traffic"].note
@@ -129,6 +135,13 @@ def test_traffic_waiting_at_an_undetected_line_keeps_it_from_missing(scene: tupl
     wrong_way = ((waiting[0][0], waiting[0][1], math.pi),)
     acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
     acc.add_frames([FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, wrong_way) for f in plain])
+    assert next(f for f in decide(acc) if f.stop_line_id == ids["stop0"]).finding == "missing"
+    # two full passes miss it at close range many times: worn paint would have shown, so waiting traffic (vehicles
+    # also wait at junctions without a line) does not save it
+    acc = EvidenceAccumulator(hdmap, GridSpec())  # type: ignore[arg-type]
+    acc.add_frames([FrameDetections(f.log, f.stamp_ns, f.map_T_ego, f.detections, waiting)
+                    for f in _frames([], seed=4, passes=2)])
+    assert sum(o.bin == 0 for o in acc.observations[ids["stop0"]]) >= 12
     assert next(f for f in decide(acc) if f.stop_line_id == ids["stop0"]).finding == "missing"
 
 
