@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import io
 import multiprocessing as mp
+import os
 import pickle
+import signal
 from collections.abc import Iterator
 from multiprocessing.shared_memory import SharedMemory
 from typing import TYPE_CHECKING, Any
@@ -68,11 +70,20 @@ def _buf(shm: SharedMemory) -> memoryview:
     return buf
 
 
+def _send(conn: Connection, msg: tuple[Any, ...]) -> None:
+    try:
+        conn.send(msg)
+    except OSError:  # the parent stopped listening (closed the iterator, or ended)
+        pass
+
+
 def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
            free: Any) -> None:
     """Child process: run the replay, put each frame into the next free slot, then send the run's issues."""
     from mapcheck.logs.replay import LogReplay
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops this process itself
+    parent_pid = os.getppid()
     shm = SharedMemory(name=shm_name)
     ring = _buf(shm)
     replay: LogReplay | None = None
@@ -92,7 +103,9 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
             raws = [b.raw() for b in buffers]
             sizes = [r.nbytes for r in raws]
             if sum(sizes) <= SLOT_BYTES:
-                free.acquire()
+                while not free.acquire(timeout=1.0):
+                    if os.getppid() != parent_pid:  # the parent is gone: nobody will free a slot
+                        return
                 base = slot * SLOT_BYTES
                 off = base
                 for r in raws:
@@ -104,9 +117,9 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
                 conn.send(("inline", head.getvalue(), [bytes(r) for r in raws]))
         conn.send(("end", pickle.dumps((replay._run_issues, replay.stats, replay.map_frame))))
     except MapcheckError as exc:
-        conn.send(("error", type(exc).__name__, exc.what, exc.where, exc.hint))
+        _send(conn, ("error", type(exc).__name__, exc.what, exc.where, exc.hint))
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("error", "RunError", f"replay failed: {type(exc).__name__}: {exc}", parent.where, None))
+        _send(conn, ("error", "RunError", f"replay failed: {type(exc).__name__}: {exc}", parent.where, None))
     finally:
         if replay is not None:
             replay.close()
