@@ -143,7 +143,7 @@ def decode_pointcloud2(msg: Any, stamp_ns: int | None = None, intensity_scale: f
     if rfield is not None:
         rr = _first(rec[rfield])
         rr = rr if all_kept else rr[keep]
-        ring = np.where(np.isfinite(rr), rr, 0).astype(np.int64) if rr.dtype.kind == "f" else rr.astype(np.int64)
+        ring = np.where(np.isfinite(rr), rr, 0).astype(np.int32) if rr.dtype.kind == "f" else rr.astype(np.int32)
     if stamp_ns is None:
         stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
     return LidarSweep(

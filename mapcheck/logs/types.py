@@ -18,7 +18,7 @@ class LidarSweep:
     """One lidar sweep in its sensor frame.
 
     ``points_sensor`` (N, 3) float32 metres, ``intensity`` (N,) float32 in the sensor's own scale,
-    ``ring`` (N,) int64 beam index or None; NaN/inf points are already removed.
+    ``ring`` (N,) integer (int32 when decoded) beam index or None; NaN/inf points are already removed.
     """
 
     stamp_ns: int
