@@ -36,6 +36,13 @@ from mapcheck.typing import FloatArray
 CACHE_VERSION = "5"
 
 
+def checkpoint_sha256(weights: Path) -> str:
+    """SHA-256 of a checkpoint's weights and its sidecar metadata (threshold and rates change results too)."""
+    sidecar = weights.with_suffix(".json")
+    parts = [file_sha256(weights)] + ([file_sha256(sidecar)] if sidecar.is_file() else [])
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
     """SHA-256 of a file (or of all files of a folder, in name order)."""
     h = hashlib.sha256()

@@ -22,6 +22,7 @@ from mapcheck.pipeline import (
     LogInput,
     LogResult,
     cache_key,
+    checkpoint_sha256,
     file_sha256,
     load_cached,
     process_log,
@@ -96,7 +97,7 @@ def validate(
     model_path = default_checkpoint(model)
     threads = int(cfg.get("model", "threads"))
     predictor = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
-    model_sha = file_sha256(predictor.checkpoint.path)
+    model_sha = checkpoint_sha256(predictor.checkpoint.path)
     cache = Path(cache_dir) if cache_dir is not None else Path(out_dir or default_out_dir()).parent / ".mapcheck-cache"
     keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
     results: dict[LogInput, LogResult] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,19 @@ def test_cache_invalidates_when_map_or_config_changes(town: dict[str, Path], tmp
     assert json.loads((tmp_path / "a" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
     assert main([*base, "--map", str(town["world"] / "map.osm"), "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
+    # the same weights with another threshold in the checkpoint's metadata are another model
+    weights, sidecar = checkpoint_paths(DEFAULT_CHECKPOINT)
+    ck = tmp_path / "ck" / "m.safetensors"
+    ck.parent.mkdir()
+    shutil.copyfile(weights, ck)
+    meta = json.loads(sidecar.read_text())
+    same = ["--map", str(town["stale"]), "--config", str(cfg), "--model", str(ck)]
+    for k, threshold in enumerate((meta["inference"]["threshold"], 0.55)):
+        meta["inference"]["threshold"] = threshold
+        ck.with_suffix(".json").write_text(json.dumps(meta))
+        assert main([*base, *same, "--out", str(tmp_path / f"m{k}")]) == 0
+        cached = json.loads((tmp_path / f"m{k}" / "summary.json").read_text())["inputs"]["logs"][0]["cached"]
+        assert cached is False
 
 
 def test_shipped_model_finds_stop_lines_near_the_ego(

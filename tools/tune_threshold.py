@@ -75,7 +75,7 @@ def main() -> None:
     if args.write_config is not None:
         args.write_config.write_text(f"[model]\nthreshold = {best}\n", encoding="utf-8")
     if args.write_meta:
-        towns = ", ".join(Path(p.split("=", 1)[0]).parent.name for p in args.pairs)
+        towns = ", ".join(dict.fromkeys(Path(p.split("=", 1)[0]).parent.name for p in args.pairs))
         source = f"tools/tune_threshold.py on {towns}; thresholds {args.thresholds}"
         values: dict[str, object] = {"threshold": best, "threshold_source": source}
         if _mean_f1(by_range) > best_f1:

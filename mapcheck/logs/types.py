@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapcheck.geo import SE3
-from mapcheck.typing import Float32Array, FloatArray, IntArray, UInt8Array
+from mapcheck.typing import Float32Array, FloatArray, Int32Array, IntArray, UInt8Array
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class LidarSweep:
     frame_id: str
     points_sensor: Float32Array
     intensity: Float32Array
-    ring: IntArray | None = None
+    ring: Int32Array | IntArray | None = None
     intensity_scale: float = 1.0  # the sensor's nominal max intensity (e.g. 255, 1.0, 4096)
 
     def __post_init__(self) -> None:
