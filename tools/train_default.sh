@@ -1,17 +1,19 @@
 #!/usr/bin/env bash
 # The recipe that trains the packaged default checkpoint, on CPU, reproducibly (docs/model.md).
-#   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train evaluate (default: all)
-# Training towns: grid and arterial styles; evaluation towns: irregular (a style never trained on).
+#   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train tune evaluate (default: all)
+# Training towns: grid and arterial styles (validation: grid:13, arterial:23, see train_default.toml);
+# evaluation towns: irregular (a style never trained on). tune picks the threshold on the validation towns.
 set -euo pipefail
 WORK=${1:?usage: tools/train_default.sh WORK_DIR [stage...]}
 shift || true
-STAGES=${*:-sim dataset train evaluate}
+STAGES=${*:-sim dataset train tune evaluate}
 MC=${MAPCHECK:-.venv/bin/mapcheck}
 SIZE=${SIZE:-400}
 DUR=${DUR:-60}
-EPOCHS=${EPOCHS:-12}
-TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 arterial:21 arterial:22 arterial:23"}
-EVAL_TOWNS=${EVAL_TOWNS:-"irregular:31 irregular:32"}
+EPOCHS=${EPOCHS:-16}
+TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25"}
+VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23"}
+EVAL_TOWNS=${EVAL_TOWNS:-"irregular:31 irregular:32 irregular:33 irregular:34 irregular:35 irregular:36"}
 DRIVES=${DRIVES:-3}
 mkdir -p "$WORK"
 
@@ -42,6 +44,14 @@ for stage in $STAGES; do
       ;;
     train)
       $MC train "$WORK/ds" --out "$WORK/ckpt/stopline" --config tools/train_default.toml --epochs "$EPOCHS"
+      ;;
+    tune)
+      pairs=()
+      for t in $VAL_TOWNS; do
+        for log in "$WORK/towns/$t"/drive*.mcap; do pairs+=("$log=$WORK/towns/$t/map.osm"); done
+      done
+      .venv/bin/python tools/tune_threshold.py --thresholds 0.5 0.6 0.7 0.8 0.85 0.9 0.95 --write-meta \
+        --model "$WORK/ckpt/stopline" "${pairs[@]}"
       ;;
     evaluate)
       logs=(); maps=()
