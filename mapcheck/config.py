@@ -70,12 +70,13 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "inference_hz": 1.0,
         "moved_threshold_m": 0.5,
         "max_range_m": 50.0,
+        "overlap_inference": True,  # run the network on a second thread while the next batch is fused
     },
 }
 
 
 # Keys that change how a run is executed but never its results: left out of ``Config.digest``.
-NO_OUTPUT_EFFECT: frozenset[tuple[str, str]] = frozenset({("logs", "prefetch")})
+NO_OUTPUT_EFFECT: frozenset[tuple[str, str]] = frozenset({("logs", "prefetch"), ("validate", "overlap_inference")})
 
 
 def _check(section: str, data: Mapping[str, Any], source: str) -> None:

@@ -15,6 +15,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -203,8 +204,6 @@ def iter_predictions(
 
     Every sweep is fused; inference runs in batches of the predictor's batch size.
     """
-    from mapcheck.logs.replay import open_log
-
     spec = predictor.spec
     fuser = Fuser(spec, config)
     period_ns = int(1e9 / float(config.get("validate", "inference_hz")))
@@ -218,15 +217,58 @@ def iter_predictions(
     batch = max(1, int(getattr(predictor, "batch_size", 4)))
     st = stats.stages_s
 
-    def flush(pending: list[GridFrame]) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
+    def infer(pending: list[GridFrame]) -> np.ndarray:
         t0 = time.perf_counter()
         probs = predictor.predict(np.stack([g.grid for g in pending]), channels=pending[0].channels)
         st["inference"] += time.perf_counter() - t0
+        return np.asarray(probs)
+
+    def segments(pending: list[GridFrame], probs: np.ndarray) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
         for g, prob in zip(pending, probs, strict=True):
             t0 = time.perf_counter()
             segs = mask_to_segments(prob, spec, threshold, 3, min_len, merge[0], merge[1], merge[2])
             st["lines"] += time.perf_counter() - t0
             yield g, prob, segs
+
+    # With validate.overlap_inference the network runs on a second thread (torch releases the GIL) while the
+    # next batch is fused; results come out in the same order, one batch later.
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mapcheck-infer") if config.get("validate", "overlap_inference") \
+        else None
+    inflight: list[tuple[list[GridFrame], Future[np.ndarray]]] = []
+
+    def flush(pending: list[GridFrame]) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
+        """Infer a batch; with the pool, yield the one before it (all that is left when ``pending`` is empty)."""
+        if pool is None:
+            if pending:
+                yield from segments(pending, infer(pending))
+            return
+        if pending:
+            inflight.append((pending, pool.submit(infer, pending)))
+        while len(inflight) > (1 if pending else 0):
+            done, fut = inflight.pop(0)
+            yield from segments(done, fut.result())
+
+    try:
+        yield from _fuse_and_infer(log, config, stats, fuser, period_ns, batch, flush, progress)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _fuse_and_infer(
+    log: LogInput,
+    config: Config,
+    stats: ReplayStats,
+    fuser: Fuser,
+    period_ns: int,
+    batch: int,
+    flush: Callable[[list[GridFrame]], Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]],
+    progress: Callable[[float], None] | None,
+) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
+    """The replay loop of ``iter_predictions``: fuse every sweep, snapshot at the inference rate, flush batches."""
+    from mapcheck.logs.replay import open_log
+
+    st = stats.stages_s
 
     with open_log(list(log.paths), config) as replay:
         stats.duration_s = float(replay.duration_s)
@@ -262,6 +304,7 @@ def iter_predictions(
         st["replay_fusion"] += time.perf_counter() - t0
         if pending:
             yield from flush(pending)
+        yield from flush([])  # what is still in flight
         stats.issues = [str(i) for i in replay.issues]
     if start_ns is None:
         raise LogError("the log has no usable lidar sweeps", where=log.name, hint="check `mapcheck inspect LOG`")
