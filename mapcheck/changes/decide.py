@@ -61,6 +61,8 @@ class DecisionParams:
     max_through_evidence: int = 2  # drive-throughs counted at most (they are not independent of the route)
     duplicate_perp_m: float = 2.5  # a new cluster this close along a known line is more of that line's paint
     min_new_length_m: float = 1.5  # a stop line spans at least half a lane
+    rotated_perp_m: float = 1.5  # a new cluster centred this close on known paint ...
+    rotated_angle_deg: float = 35.0  # ... and rotated up to this against it is that paint
     close_bins: int = 1  # "missing" needs an observation in the first this many range bins (or a drive-through)
     min_worn_moved: int = 3  # consistent detections that make a rarely seen line with traffic at it "moved"
     close_worn_factor: float = 0.5  # worn paint within 10 m is detected at >= this fraction of the bin's recall
@@ -367,6 +369,18 @@ def same_paint(a: FloatArray, b: FloatArray, perp_m: float, angle_deg: float) ->
     return bool(t.max() >= -0.5 and t.min() <= length + 0.5)
 
 
+def rotated_on(a: FloatArray, b: FloatArray, perp_m: float, angle_deg: float) -> bool:
+    """True when line ``b`` is centred on line ``a`` (midpoint within ``perp_m`` of it) at up to ``angle_deg``.
+
+    Two stop lines do not cross each other: such a cluster is ``a``'s paint whose detections came out rotated
+    (far views, partial views of a skewed line), not a new line.
+    """
+    a2, b2 = a[[0, -1]], b[[0, -1]]
+    if float(np.hypot(*(a2[1] - a2[0]))) < 1e-6:
+        return False
+    return _point_segment_m(b2.mean(axis=0), a2) <= perp_m and abs(signed_angle_deg(a2, b2)) <= angle_deg
+
+
 def _point_segment_m(q: FloatArray, seg: FloatArray) -> float:
     d = seg[1] - seg[0]
     t = float(np.clip((q - seg[0]) @ d / max(float(d @ d), 1e-12), 0.0, 1.0))
@@ -390,14 +404,15 @@ def _distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionP
     """New lines that are not a second detection of known paint.
 
     Dropped: a cluster shorter than ``min_new_length_m``; a cluster along a map line that is not missing (a
-    fragment or offset duplicate of it, or of a moved line's observed position) or running across one within
-    1.5 m (a lane marking meeting it); and a cluster along a stronger new one (two fragments of one new line).
+    fragment or offset duplicate of it, or of its observed position), centred on one but rotated by up to
+    ``rotated_angle_deg`` (the same paint, its detections rotated), or running across one within 1.5 m (a lane
+    marking meeting it); and a cluster along a stronger new one (two fragments of one new line).
     """
     known = []
     for f in findings.values():
         if f.finding == "missing":
             continue
-        for g in (f.map_xy_m, f.observed_xy_m if f.finding == "moved" else None):
+        for g in (f.map_xy_m, f.observed_xy_m if f.finding in ("moved", "confirmed") else None):
             if g is not None:
                 known.append(g)
     kept: list[Finding] = []
@@ -406,7 +421,8 @@ def _distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionP
         g = nf.observed_xy_m
         if float(np.hypot(*(g[-1] - g[0]))) < p.min_new_length_m:
             continue
-        if any(same_paint(k, g, p.duplicate_perp_m, p.cluster_angle_deg) or meets_across(k, g) for k in known):
+        if any(same_paint(k, g, p.duplicate_perp_m, p.cluster_angle_deg) or meets_across(k, g)
+               or rotated_on(k, g, p.rotated_perp_m, p.rotated_angle_deg) for k in known):
             continue
         if any(same_paint(k.observed_xy_m, g, 1.0, p.cluster_angle_deg) for k in kept if k.observed_xy_m is not None):
             continue

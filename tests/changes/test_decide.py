@@ -281,6 +281,21 @@ def test_fragments_and_crossing_markings_are_known_paint() -> None:
     assert not meets_across(a, crossing_approach)
 
 
+def test_a_rotated_cluster_centred_on_known_paint_is_that_paint() -> None:
+    from mapcheck.changes.decide import rotated_on, same_paint
+
+    a = np.array([[0.0, 0.0], [0.0, 3.5]])
+    mid = a.mean(axis=0)
+    for deg, shift, expect in ((25.0, 0.5, True), (33.0, 1.2, True), (50.0, 0.0, False), (25.0, 2.5, False)):
+        t = math.radians(deg)
+        rot = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+        b = (a - mid) @ rot.T + mid + np.array([shift, 0.0])
+        assert rotated_on(a, b, 1.5, 35.0) is expect, (deg, shift)
+        assert not same_paint(a, b, 2.5, 12.0)  # the strict test alone would call it a new line
+    neighbour = a + np.array([0.0, 3.6])  # the next lane's line, collinear: not centred on this one
+    assert not rotated_on(a, neighbour, 1.5, 35.0)
+
+
 def test_a_rotated_move_lands_on_the_true_centre() -> None:
     from mapcheck.changes.decide import _shifted
 
