@@ -29,13 +29,23 @@ if TYPE_CHECKING:
     from mapcheck.logs.replay import LogReplay
 
 N_SLOTS = 4
-SLOT_BYTES = 24 << 20  # a 128-beam sweep with all fields and two camera layers is ~8 MB
+SLOT_BYTES = 12 << 20  # a 128-beam sweep (230k points) with two new camera layers is ~6 MB
 _CACHE_MAX = 64  # camera layers known to both sides before both prune to the current frame's
 
 
 def available() -> bool:
-    """True when a child process can be forked here (Linux/macOS, not inside a daemonic worker)."""
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+    """True when a child can be forked here (not inside a daemonic worker) and shared memory has room for the ring.
+
+    A full /dev/shm (containers often give it 64 MB) would kill the child with SIGBUS on its first write, so
+    the ring must fit twice into what is free.
+    """
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return False
+    try:
+        st = os.statvfs("/dev/shm")
+    except OSError:
+        return False
+    return st.f_bavail * st.f_frsize >= 2 * N_SLOTS * SLOT_BYTES
 
 
 class _Pickler(pickle.Pickler):
@@ -134,7 +144,11 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
     import mapcheck.errors as errors
 
     ctx = mp.get_context("fork")
-    shm = SharedMemory(create=True, size=N_SLOTS * SLOT_BYTES)
+    try:
+        shm = SharedMemory(create=True, size=N_SLOTS * SLOT_BYTES)
+    except OSError:  # no shared memory to be had: replay in-process
+        yield from replay.frames(start_ns, end_ns, prefetch=False)
+        return
     recv, send = ctx.Pipe(duplex=False)
     free = ctx.Semaphore(N_SLOTS)
     proc = ctx.Process(target=_child, args=(replay, start_ns, end_ns, send, shm.name, free), daemon=True)

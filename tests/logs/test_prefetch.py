@@ -113,3 +113,14 @@ def test_config_turns_it_off(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
     cfg = Config.default().merged({"logs": {"prefetch": False}})
     with open_log(path, cfg) as r:
         assert len(list(r.frames())) == 4
+
+
+def test_no_room_in_shared_memory_means_in_process(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    class _Full:
+        f_bavail, f_frsize = 10, 4096
+
+    monkeypatch.setattr(prefetch.os, "statvfs", lambda path: _Full())
+    assert not prefetch.available()
+    path = write_log(tmp_path / "a.mcap", n=4)
+    with open_log(path) as r:
+        assert len(list(r.frames())) == 4
