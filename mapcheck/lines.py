@@ -200,7 +200,7 @@ def threshold_map(spec: GridSpec, range_m: Sequence[float], thresholds: Sequence
         )
     xy = spec.cell_centers_ego()
     dist = np.hypot(xy[..., 0], xy[..., 1])
-    return np.interp(dist, r, t).astype(np.float64)
+    return np.interp(dist, r, t)
 
 
 def extract_segments_grid(

@@ -37,9 +37,8 @@ from mapcheck.typing import FloatArray
 CACHE_VERSION = "5"
 
 
-def checkpoint_sha256(weights: Path) -> str:
+def checkpoint_sha256(weights: Path, sidecar: Path) -> str:
     """SHA-256 of a checkpoint's weights and its sidecar metadata (threshold and rates change results too)."""
-    sidecar = weights.with_suffix(".json")
     parts = [file_sha256(weights)] + ([file_sha256(sidecar)] if sidecar.is_file() else [])
     return hashlib.sha256("|".join(parts).encode()).hexdigest()
 

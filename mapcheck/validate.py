@@ -87,7 +87,7 @@ def validate(
     hdmap: HDMap | None = None,
 ) -> ValidateResult:
     """Replay, detect, associate and decide over ``logs``; write the report to ``out_dir`` atomically."""
-    from mapcheck.model.checkpoint import default_checkpoint
+    from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
     from mapcheck.model.infer import Predictor
 
     cfg = config or Config.default()
@@ -97,7 +97,7 @@ def validate(
     model_path = default_checkpoint(model)
     threads = int(cfg.get("model", "threads"))
     predictor = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
-    model_sha = checkpoint_sha256(predictor.checkpoint.path)
+    model_sha = checkpoint_sha256(*checkpoint_paths(predictor.checkpoint.path))
     cache = Path(cache_dir) if cache_dir is not None else Path(out_dir or default_out_dir()).parent / ".mapcheck-cache"
     keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
     results: dict[LogInput, LogResult] = {}

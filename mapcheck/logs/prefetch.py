@@ -48,6 +48,11 @@ def available() -> bool:
     return st.f_bavail * st.f_frsize >= 2 * N_SLOTS * SLOT_BYTES
 
 
+def _key(layer: GroundLayer) -> tuple[str, int]:
+    """How both sides name a camera layer in their caches."""
+    return layer.name, layer.stamp_ns
+
+
 class _Pickler(pickle.Pickler):
     """Sends each camera layer once; later frames refer to it by (name, stamp)."""
 
@@ -58,7 +63,7 @@ class _Pickler(pickle.Pickler):
 
     def persistent_id(self, obj: Any) -> Any:  # noqa: ANN401 - pickle's protocol
         if isinstance(obj, GroundLayer):
-            key = (obj.name, obj.stamp_ns)
+            key = _key(obj)
             if key in self.sent:
                 return key
             self.new.append(key)
@@ -109,7 +114,7 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
             p.dump(frame)
             sent.update(p.new)
             if len(sent) > _CACHE_MAX:  # the parent prunes its cache at the same frame, to the same keys
-                sent = {(g.name, g.stamp_ns) for g in frame.ground.values()}
+                sent = {_key(g) for g in frame.ground.values()}
             raws = [b.raw() for b in buffers]
             sizes = [r.nbytes for r in raws]
             if sum(sizes) <= SLOT_BYTES:
@@ -185,9 +190,9 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
                 _, head, buffers = msg
             frame = _Unpickler(io.BytesIO(head), cache, buffers).load()
             for g in frame.ground.values():
-                cache[(g.name, g.stamp_ns)] = g
+                cache[_key(g)] = g
             if len(cache) > _CACHE_MAX:
-                cache = {(g.name, g.stamp_ns): g for g in frame.ground.values()}
+                cache = {_key(g): g for g in frame.ground.values()}
             yield frame
     finally:
         if proc.is_alive():
