@@ -4,9 +4,13 @@ Rotation: the whole scene turns by ``angle`` degrees about the ego origin (the g
 i.e. continuous cell (ahead_m / res, side_m / res)); positive angles turn it counter-clockwise seen from above
 (ego +x towards +y). Inputs are resampled bilinearly, the mask by nearest neighbour with the same matrix, so
 both stay aligned; cells rotated in from outside the grid are 0 (no data). Targets are then recomputed from
-the rotated mask. The grid is 320 x 256 and not centred on the ego, so only small angles are used (90-degree
-turns would move most of the view out of the grid). With ``rotate_prob = 2/3`` two thirds of the draws are
-rotated copies, the paper's "augment data 3 times".
+the rotated mask. Cells rotated in from outside the grid hold "not observed": 0, except ``occupancy``, which is
+0.5 there when the lidar channel has data (fusion's unknown). The traffic direction channels (``traffic_cos``,
+``traffic_sin``: a vector relative to the ego heading) are turned by the same angle, so traffic still runs
+along the rotated roads. The grid is 320 x 256 and not centred on the ego, so 90-degree turns would move most of
+the view out of the grid; the default recipe draws up to 45 degrees, which covers the 60-120 degree crossings
+of towns the training towns do not have. With ``rotate_prob = 2/3`` two thirds of the draws are rotated copies,
+the paper's "augment data 3 times".
 
 Channel dropout: channels are grouped by sensor (``default_channel_groups``); each group is zeroed with
 probability ``channel_dropout_p``, its validity flags included (fusion convention: 1 = valid, 0 = no data), so
@@ -30,10 +34,13 @@ class AugmentConfig:
     """Augmentation settings; ``groups`` None derives channel groups from the channel names."""
 
     rotate_prob: float = 2.0 / 3.0
-    max_rotate_deg: float = 15.0
+    max_rotate_deg: float = 45.0
     channel_dropout_p: float = 0.1
     groups: tuple[tuple[str, ...], ...] | None = None
     crop_fg_prob: float = 0.5  # a training crop is centred on a random stop-line pixel this often
+
+
+UNOBSERVED: dict[str, float] = {"occupancy": 0.5}  # a channel's value where the fusion saw nothing, if not 0
 
 
 def _group_key(name: str) -> str:
@@ -55,16 +62,27 @@ def ego_pivot_xy(spec: GridSpec) -> tuple[float, float]:
 
 
 def rotate_about_ego(
-    grid: Float32Array, mask: np.ndarray, spec: GridSpec, angle_deg: float
+    grid: Float32Array, mask: np.ndarray, spec: GridSpec, angle_deg: float, channels: Sequence[str] = ()
 ) -> tuple[Float32Array, np.ndarray]:
-    """Rotate (C, H, W) inputs and the (H, W) mask by ``angle_deg`` about the ego origin (see module doc)."""
+    """Rotate (C, H, W) inputs and the (H, W) mask by ``angle_deg`` about the ego origin (see module doc).
+
+    ``channels`` names the input channels; without names every channel is resampled alike with fill 0.
+    """
     h, w = mask.shape
     mat = cv2.getRotationMatrix2D(ego_pivot_xy(spec), float(angle_deg), 1.0)
+    index = {name: i for i, name in enumerate(channels)}
     out = np.empty_like(grid)
     for c in range(grid.shape[0]):
+        fill = UNOBSERVED.get(channels[c], 0.0) if c < len(channels) and grid[c].any() else 0.0
         out[c] = cv2.warpAffine(
-            grid[c], mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+            grid[c], mat, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill
         )
+    if "traffic_cos" in index and "traffic_sin" in index:  # direction vectors turn with the scene
+        ic, is_ = index["traffic_cos"], index["traffic_sin"]
+        ca, sa = np.float32(np.cos(np.radians(angle_deg))), np.float32(np.sin(np.radians(angle_deg)))
+        cos_r, sin_r = out[ic].copy(), out[is_].copy()
+        out[ic] = cos_r * ca - sin_r * sa
+        out[is_] = cos_r * sa + sin_r * ca
     m = cv2.warpAffine(
         np.ascontiguousarray(mask, dtype=np.uint8),
         mat,
@@ -102,7 +120,7 @@ def augment_sample(
     x, m = grid, mask
     if cfg.rotate_prob > 0 and rng.random() < cfg.rotate_prob:
         angle = float(rng.uniform(-cfg.max_rotate_deg, cfg.max_rotate_deg))
-        x, m = rotate_about_ego(x, m, spec, angle)
+        x, m = rotate_about_ego(x, m, spec, angle, channels)
     if cfg.channel_dropout_p > 0:
         groups = cfg.groups if cfg.groups is not None else default_channel_groups(channels)
         drop = list(rng.random(len(groups)) < cfg.channel_dropout_p)

@@ -57,7 +57,7 @@ class TrainConfig:
     lambda_dist: float = 0.5
     lambda_dir: float = 0.5
     rotate_prob: float = 2.0 / 3.0
-    max_rotate_deg: float = 15.0
+    max_rotate_deg: float = 45.0
     channel_dropout_p: float = 0.1
     max_steps_per_epoch: int = 0  # 0 = whole training split each epoch
     lr_schedule: str = "constant"  # constant | cosine (per step, from lr down to lr_min over all epochs)

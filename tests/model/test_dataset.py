@@ -192,3 +192,26 @@ def test_targets_in_crop_describe_the_window(synthetic_ds: Path) -> None:
         assert np.allclose(b["dir"].numpy(), expect["dir"]) and np.allclose(b["dist"].numpy(), expect["dist"])
         if not b["mask"].numpy().any():
             assert not b["dir"].numpy().any()  # no line in the window: nothing to point to
+
+
+def test_rotation_turns_traffic_directions_and_fills_unknown_occupancy(small_spec: GridSpec) -> None:
+    # traffic moving straight ahead (cos 1, sin 0) moves to the ego's left after +90 degrees (cos 0, sin 1)
+    channels = ("occupancy", "traffic_cos", "traffic_sin", "traffic_density")
+    h, w = small_spec.shape
+    grid = np.zeros((4, h, w), np.float32)
+    grid[0] = 0.9  # lidar saw every cell as occupied
+    grid[1], grid[3] = 0.8, 0.8
+    mask = np.zeros((h, w), np.uint8)
+    out, _ = rotate_about_ego(grid, mask, small_spec, 90.0, channels)
+    inside = out[3] > 0.79
+    assert inside.any() and (~inside).any()
+    assert np.allclose(out[1][inside], 0.0, atol=1e-5) and np.allclose(out[2][inside], 0.8, atol=1e-5)
+    assert np.allclose(out[0][out[3] == 0], 0.5)  # rotated in from outside: unknown, not free
+    out, _ = rotate_about_ego(grid, mask, small_spec, -30.0, channels)
+    inside = out[3] > 0.79
+    ang = np.degrees(np.arctan2(out[2][inside], out[1][inside]))
+    assert np.allclose(ang, -30.0, atol=0.1)
+    no_lidar = grid.copy()
+    no_lidar[0] = 0.0
+    out, _ = rotate_about_ego(no_lidar, mask, small_spec, 90.0, channels)
+    assert float(out[0].max()) == 0.0  # a log without lidar stays all-zero (fusion's "no data")
