@@ -98,7 +98,14 @@ def cpu_ticks() -> tuple[int, int]:
     return (vals[7] if len(vals) > 7 else 0), sum(vals)
 
 
-def replay_and_fuse(log: Path, label: str, prefetch: bool = True) -> float:
+MODES = {
+    "in-process": (False, False),
+    "second process": (True, False),
+    "second process + lidar prep": (True, True),
+}
+
+
+def replay_and_fuse(log: Path, label: str, prefetch: bool = True, prepare: bool = True) -> float:
     """Wall time of open_log + frames() + Fuser.update over a whole log, against the log's duration."""
     from mapcheck.config import Config
     from mapcheck.logs.replay import open_log
@@ -106,10 +113,13 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True) -> float:
     steal0, total0 = cpu_ticks()
     t = time.perf_counter()
     t_fuse, count, pts = 0.0, 0, 0
-    label = f"{label} ({'replay in a second process' if prefetch else 'in-process replay'})"
+    mode = "in-process replay"
+    if prefetch:
+        mode = "replay in a second process" + (", lidar prepared there" if prepare else "")
+    label = f"{label} ({mode})"
     with open_log(str(log), Config.default()) as rep:
         f = Fuser()
-        for x in rep.frames(prefetch=prefetch):
+        for x in rep.frames(prefetch=prefetch, prepare=f.prepare_frame if prepare else None):
             a = time.perf_counter()
             f.update(x)
             t_fuse += time.perf_counter() - a
@@ -149,7 +159,7 @@ def main() -> None:
     ap.add_argument("--replay-seconds", type=float, default=10.0)
     ap.add_argument("--no-replay", action="store_true")
     ap.add_argument("--log", action="append", default=[], help="also replay+fuse this log (e.g. a simulated drive)")
-    ap.add_argument("--repeat", type=int, default=1, help="replay+fuse each --log this often, both ways interleaved")
+    ap.add_argument("--repeat", type=int, default=1, help="replay+fuse each --log this often, 3 ways interleaved")
     ap.add_argument("--logs-only", action="store_true", help="only the --log runs (no synthetic figures)")
     a = ap.parse_args()
     for beams, n_az in () if a.logs_only else ((32, 1024), (128, 1800)):
@@ -159,14 +169,13 @@ def main() -> None:
     if not (a.no_replay or a.logs_only):
         bench_replay(a.replay_seconds)
     for p in a.log:
-        factors: dict[bool, list[float]] = {True: [], False: []}
+        factors: dict[str, list[float]] = {m: [] for m in MODES}
         for _ in range(a.repeat):
-            for prefetch in (False, True):
-                factors[prefetch].append(replay_and_fuse(Path(p), Path(p).name, prefetch))
-        for prefetch, xs in factors.items():
-            print(f"{Path(p).name} {'second process' if prefetch else 'in-process'}: median "
+            for m, (prefetch, prepare) in MODES.items():
+                factors[m].append(replay_and_fuse(Path(p), Path(p).name, prefetch, prepare))
+        for m, xs in factors.items():
+            print(f"{Path(p).name} {m}: median "
                   f"{statistics.median(xs):.1f}x real time over {len(xs)} runs ({', '.join(f'{x:.1f}' for x in xs)})")
-
 
 if __name__ == "__main__":
     main()

@@ -276,7 +276,7 @@ def _fuse_and_infer(
         pending: list[GridFrame] = []
         prev: GridFrame | None = None
         t0 = time.perf_counter()
-        for frame in replay.frames():
+        for frame in replay.frames(prepare=fuser.prepare_frame):
             fuser.update(frame)
             stats.frames += 1
             xyz = frame.map_T_base.translation

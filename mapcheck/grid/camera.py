@@ -77,7 +77,7 @@ def integrate_ground_layer(world: WorldLayers, layer: GroundLayer, map_T_base: S
     m = (lay_T_map @ np.linalg.inv(acc_T_map) @ box_T_acc)[:2]
     if layer.name == "markings":
         seen = finite.astype(np.float32)
-        filled = np.where(finite, values, 0.0).astype(np.float32)
+        filled = np.where(finite, values, np.float32(0.0))  # float32 throughout (a 0.0 would make it float64)
         num = _warp(filled, m, (u1 - u0, v1 - v0), cv2.INTER_LINEAR)
         den = _warp(seen, m, (u1 - u0, v1 - v0), cv2.INTER_LINEAR)
         ok = den > 0.5
@@ -89,7 +89,7 @@ def integrate_ground_layer(world: WorldLayers, layer: GroundLayer, map_T_base: S
         dst += w * (obs - dst)
         return True
     if layer.name == "semantics":
-        cls = np.where(finite, np.round(values), 0.0).astype(np.float32)
+        cls = np.where(finite, np.round(values), np.float32(0.0))
         warped = _warp(cls, m, (u1 - u0, v1 - v0), cv2.INTER_NEAREST)
         ok = (warped >= 1) & (warped <= 255)
         if not ok.any():

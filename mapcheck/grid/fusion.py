@@ -8,7 +8,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -148,7 +148,7 @@ class Fuser:
             self.world.follow(anchor)
         self._pose, self._stamp_ns = frame.map_T_base, frame.stamp_ns
         self.n_frames += 1
-        result = self._lidar.integrate(self.world, frame)
+        result = self._lidar.integrate(self.world, frame, frame.prepared.get("lidar"))
         if result.n_used > 0:
             self._valid["lidar"] = True
         for name, layer in frame.ground.items():
@@ -170,6 +170,14 @@ class Fuser:
                 self._tracks_stamp = tracks.stamp_ns
                 self._traffic.deposit(self.world, tracks, frame.map_T_base)
                 self.last_tracks = tracks
+
+    def prepare_frame(self, frame: SensorFrame) -> SensorFrame:
+        """``frame`` with its lidar work that needs no accumulator done (``LogReplay.frames(prepare=...)``).
+
+        Stateless, so it may run in the replay process; ``update`` gives the same result with or without it.
+        """
+        prep = self._lidar.prepare(frame, self.world)
+        return replace(frame, prepared={**frame.prepared, "lidar": prep})
 
     def anchor_m(self, map_T_base: SE3) -> np.ndarray:
         """(2,) map x, y the accumulator follows: the centre of the vehicle grid (ahead of the ego)."""
@@ -231,8 +239,14 @@ def fuse_log(
         raise InputError("fuse_log needs exactly one of times_ns or every_n")
     if every_n is not None and every_n < 1:
         raise InputError(f"every_n must be >= 1, got {every_n}")
-    frames: Iterable[SensorFrame] = replay.frames() if hasattr(replay, "frames") else replay
+    from mapcheck.logs.replay import LogReplay
+
     fuser = Fuser(spec, config)
+    frames: Iterable[SensorFrame]
+    if isinstance(replay, LogReplay):  # the lidar work that needs no accumulator runs in the replay process
+        frames = replay.frames(prepare=fuser.prepare_frame)
+    else:
+        frames = replay.frames() if hasattr(replay, "frames") else replay
     pending = sorted(int(t) for t in times_ns) if times_ns is not None else []
     for frame in frames:
         while pending and frame.stamp_ns > pending[0] and fuser.n_frames:

@@ -1,14 +1,24 @@
 """Lidar integration: local ground surface, occupancy log-odds with free space, ground intensity, elevation.
 
-Per sweep, all vectorized:
+Per sweep, all vectorized, in two halves. ``prepare_sweep`` needs only the sweep and its pose (no accumulator
+state), so the replay process can run it (``Fuser.prepare_frame``); ``LidarIntegrator.integrate`` applies its
+result to the accumulator, and prepares the sweep itself when that was not done elsewhere. Either way the
+result is the same.
 
-1. points -> map frame -> accumulator cells (points outside the accumulator or within ``min_range_m`` of the
-   sensor are dropped);
+Prepare:
+
+1. points -> map frame -> cells relative to the sensor's cell (points more than the accumulator's size from the
+   sensor, or within ``min_range_m`` of it, or far below the wheels are dropped);
 2. ground: the minimum z per coarse tile (``tile_cells`` cells square), holes filled from neighbours, clipped
    from above by the neighbours' minimum + ``max_step_m`` (a car roof is not ground) and from below by the
-   neighbours' median - ``max_step_m`` (a lone low outlier is not ground), smoothed, and interpolated back to
-   cells: a surface that follows slopes and kerbs, not a flat plane;
-3. height above ground ``h``: ground returns ``h < ground_max_m``; obstacles ``obstacle_min_m < h < obstacle_max_m``;
+   neighbours' median - ``max_step_m`` (a lone low outlier is not ground), smoothed, and interpolated
+   bilinearly between tile centres to each point's cell: a surface that follows slopes and kerbs, not a flat
+   plane; each point's height above it is ``h``.
+
+Apply:
+
+3. ground returns ``h < ground_max_m``; obstacles ``obstacle_min_m < h < obstacle_max_m``; points outside the
+   accumulator are dropped (but still bound the free space of 4);
 4. occupancy: per azimuth bin (``n_azimuth`` bins around the sensor) the free range is the nearest obstacle
    (minus one cell) or else the farthest ground/obstacle return; the star polygon of free ranges is filled in
    the accumulator (the polar equivalent of ray casting every beam), free cells add ``miss_logodds`` and cells
@@ -29,7 +39,7 @@ import numpy as np
 
 from mapcheck.grid.accumulator import WorldLayers
 from mapcheck.logs.types import SensorFrame
-from mapcheck.typing import AnyArray, IntArray
+from mapcheck.typing import AnyArray, Float32Array, FloatArray, Int32Array, IntArray
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,127 @@ LIDAR_LAYERS: dict[str, tuple[float, type[np.generic]]] = {
 }
 
 
+@dataclass(frozen=True)
+class SweepPrep:
+    """The part of a sweep's integration that needs only the sweep and its pose, not the accumulator.
+
+    Cells are relative to the reference cell ``ref_ij`` (global cell (i, j) = (col, row), see WorldGrid) that holds
+    the sensor, so a prep made in the replay process fits whatever window the accumulator has moved to:
+    ``rows``/``cols`` (N,) int32 of the kept points, ``h`` (N,) their height above the sweep's ground surface,
+    ``intensity`` (N,) raw, ``dx``/``dy`` (N,) their map-axis offsets from the sensor (metres), which sits at
+    ``sensor_xy`` metres within the reference cell.
+    """
+
+    params: LidarParams
+    reach_cells: int
+    ref_ij: tuple[int, int]
+    sensor_xy: tuple[float, float]
+    rows: Int32Array
+    cols: Int32Array
+    h: Float32Array
+    intensity: Float32Array
+    dx: Float32Array
+    dy: Float32Array
+
+
+def prepare_sweep(frame: SensorFrame, p: LidarParams, resolution_m: float, reach_cells: int) -> SweepPrep | None:
+    """Steps 1-2 of the module doc for one sweep, free of accumulator state (None: no usable point).
+
+    Points farther than ``reach_cells`` cells from the sensor along either axis cannot fall into an accumulator
+    of that size around the sensor and are dropped.
+    """
+    pts = frame.sweep.points_sensor
+    if pts.shape[0] == 0:
+        return None
+    map_T_sensor = frame.map_T_base.compose(frame.base_T_sensor)
+    t = map_T_sensor.translation
+    ref_i, ref_j = math.floor(float(t[0]) / resolution_m), math.floor(float(t[1]) / resolution_m)
+    sx, sy = float(t[0]) - ref_i * resolution_m, float(t[1]) - ref_j * resolution_m  # sensor in its cell, 0..res
+    t_local = np.array([sx, sy, float(t[2])], dtype=np.float32)
+    rot = map_T_sensor.rotation.astype(np.float32)
+    xyz = rot @ np.ascontiguousarray(pts, dtype=np.float32).T + t_local[:, None]
+    x, y, z = xyz[0], xyz[1], xyz[2]
+    dx, dy = x - np.float32(sx), y - np.float32(sy)
+    r2 = dx * dx + dy * dy
+    inv = np.float32(1.0 / resolution_m)
+    cols = np.floor(x * inv).astype(np.int32)
+    rows = np.floor(y * inv).astype(np.int32)
+    ego_z = float(frame.map_T_base.translation[2])
+    span = np.uint32(2 * reach_cells)
+    near = ((cols + reach_cells).view(np.uint32) < span) & ((rows + reach_cells).view(np.uint32) < span)
+    # Within reach, beyond the ego body, and not far below the wheels (noise; also drops NaN z).
+    keep = np.flatnonzero(near & (r2 > np.float32(p.min_range_m**2)) & (z > np.float32(ego_z - 5.0)))
+    if keep.shape[0] == 0:
+        return None
+    intensity = np.asarray(frame.sweep.intensity, dtype=np.float32)
+    if keep.shape[0] < rows.shape[0]:  # most sweeps keep every point: no gather then
+        rows, cols, z, dx, dy, intensity = rows[keep], cols[keep], z[keep], dx[keep], dy[keep], intensity[keep]
+    ground = _ground_at_points(p, rows + reach_cells, cols + reach_cells, z, 2 * reach_cells, ego_z)
+    return SweepPrep(p, reach_cells, (ref_i, ref_j), (sx, sy), rows, cols, z - ground, intensity, dx, dy)
+
+
+def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArray, size: int, ego_z: float) -> AnyArray:
+    """(N,) ground height (z) under each point: coarse-tile minima, slope-limited and smoothed, then bilinear.
+
+    ``rows``/``cols`` are cells of a (size, size) window; only the tiles' bounding box is rastered.
+    """
+    tr, tc = rows // p.tile_cells, cols // p.tile_cells
+    r0, c0 = int(tr.min()), int(tc.min())
+    n_r, n_c = int(tr.max()) - r0 + 1, int(tc.max()) - c0 + 1
+    tmin = np.full(n_r * n_c, np.inf, dtype=np.float32)
+    np.minimum.at(tmin, (tr - r0) * n_c + (tc - c0), z)
+    gt: AnyArray = tmin.reshape(n_r, n_c)
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(3):  # grow observed tiles into holes: 3 rings, as far as the 3x3 filters below reach
+        holes = ~np.isfinite(gt)
+        if not holes.any():
+            break
+        gt = np.where(holes, cv2.erode(gt, kernel, borderType=cv2.BORDER_REPLICATE), gt)
+    gt = np.where(np.isfinite(gt), gt, np.float32(ego_z)).astype(np.float32)
+    step = np.float32(p.max_step_m)
+    for _ in range(2):
+        gt = np.minimum(gt, cv2.erode(gt, kernel, borderType=cv2.BORDER_REPLICATE) + step)
+        gt = np.maximum(gt, cv2.medianBlur(gt, 3) - step)
+    gt = np.ascontiguousarray(cv2.blur(gt, (3, 3), borderType=cv2.BORDER_REPLICATE))
+    # Bilinear between tile centres at each point's cell centre (what resizing the tiles to cells would give).
+    n = rows.shape[0]
+    width = 1024  # remap needs maps under 32767 per side
+    m = -(-n // width) * width
+    scale = np.float32(1.0 / p.tile_cells)
+    mx = np.zeros(m, np.float32)
+    my = np.zeros(m, np.float32)
+    mx[:n] = (cols - c0 * p.tile_cells + np.float32(0.5)) * scale - np.float32(0.5)
+    my[:n] = (rows - r0 * p.tile_cells + np.float32(0.5)) * scale - np.float32(0.5)
+    out = cv2.remap(gt, mx.reshape(-1, width), my.reshape(-1, width), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return np.asarray(out.ravel()[:n])
+
+
+def _free_polygon(p: LidarParams, resolution_m: float, prep: SweepPrep, is_obst: AnyArray) -> FloatArray:
+    """(K, 2) star polygon of free space around the sensor, in pixels of the reference cell's lattice.
+
+    Per azimuth bin: the nearest obstacle less a cell, else the farthest ground or obstacle return.
+    """
+    k = p.n_azimuth
+    sel = np.flatnonzero((prep.h < p.ground_max_m) | is_obst)
+    dx, dy = prep.dx[sel], prep.dy[sel]
+    az = np.arctan2(dy, dx)
+    b = ((az + np.float32(math.pi)) * np.float32(k / (2 * math.pi))).astype(np.int32) % k
+    r = np.sqrt(dx * dx + dy * dy)
+    far = np.zeros(k, np.float32)
+    np.maximum.at(far, b, r)
+    near = np.full(k, np.inf, np.float32)
+    ob = is_obst[sel]
+    np.minimum.at(near, b[ob], r[ob])
+    free_r = np.where(np.isfinite(near), np.maximum(near - np.float32(resolution_m), 0.0), far)
+    # One vertex per bin centre, in pixels (x = col, y = row, centres at integers).
+    theta = (np.arange(k) + 0.5) * (2 * math.pi / k) - math.pi
+    radius = free_r / resolution_m
+    sx, sy = prep.sensor_xy
+    return np.column_stack([sx / resolution_m - 0.5 + radius * np.cos(theta),
+                            sy / resolution_m - 0.5 + radius * np.sin(theta)])
+
+
 class LidarIntegrator:
     """Integrates sweeps into the lidar layers of a WorldLayers; keeps per-sensor intensity references."""
 
@@ -77,103 +208,50 @@ class LidarIntegrator:
         self.p = params
         self._intensity_ref: dict[str, float] = {}
 
-    def integrate(self, world: WorldLayers, frame: SensorFrame) -> SweepResult:
-        """Fuse ``frame.sweep`` into ``world``; returns the obstacle cells of this sweep."""
+    def prepare(self, frame: SensorFrame, world: WorldLayers) -> SweepPrep | None:
+        """The accumulator-free part of ``integrate`` (stateless: any process may run it)."""
+        return prepare_sweep(frame, self.p, world.grid.resolution_m, world.grid.size)
+
+    def integrate(self, world: WorldLayers, frame: SensorFrame, prep: SweepPrep | None = None) -> SweepResult:
+        """Fuse ``frame.sweep`` into ``world``; returns the obstacle cells of this sweep.
+
+        ``prep`` is the frame's ``prepare`` result when another process made it (made here when None or when
+        it was made with other parameters).
+        """
         p, g = self.p, world.grid
         size = g.size
-        pts = frame.sweep.points_sensor
         empty = SweepResult(np.zeros(0, np.int64), 0, 0, 0)
-        if pts.shape[0] == 0:
+        if prep is None or prep.params != p or prep.reach_cells != size:
+            prep = self.prepare(frame, world)
+        if prep is None:
             return empty
-        map_T_sensor = frame.map_T_base.compose(frame.base_T_sensor)
-        rot = map_T_sensor.rotation.astype(np.float32)
-        t_local = map_T_sensor.translation.copy()
-        t_local[:2] -= g.corner_m
-        sx, sy = float(t_local[0]), float(t_local[1])
-        xyz = rot @ np.ascontiguousarray(pts, dtype=np.float32).T + t_local.astype(np.float32)[:, None]
-        x, y, z = xyz[0], xyz[1], xyz[2]
-        dx, dy = x - np.float32(sx), y - np.float32(sy)
-        r2 = dx * dx + dy * dy
-        rows, cols, inside = g.local_to_index(x, y)
-        ego_z = float(frame.map_T_base.translation[2])
-        # Inside the accumulator, beyond the ego body, and not far below the wheels (noise; also drops NaN z).
-        keep = np.flatnonzero(inside & (r2 > np.float32(p.min_range_m**2)) & (z > np.float32(ego_z - 5.0)))
-        if keep.shape[0] == 0:
-            return empty
-        rows, cols, z, dx, dy, r2 = rows[keep], cols[keep], z[keep], dx[keep], dy[keep], r2[keep]
-        intensity = np.asarray(frame.sweep.intensity, dtype=np.float32)[keep]
-        flat = rows.astype(np.int64) * size + cols
-
-        ground = self._ground_surface(rows, cols, z, size, ego_z)
-        h = z - ground.ravel()[flat]
-        is_ground = h < p.ground_max_m
+        off_c, off_r = prep.ref_ij[0] - g.origin_i, prep.ref_ij[1] - g.origin_j
+        h, intensity = prep.h, prep.intensity
         is_obst = (h > p.obstacle_min_m) & (h < p.obstacle_max_m)
+        poly = _free_polygon(p, g.resolution_m, prep, is_obst) + np.array([off_c, off_r], np.float64)
+        rows, cols = prep.rows + np.int32(off_r), prep.cols + np.int32(off_c)
+        n = np.uint32(size)
+        inside = (cols.view(np.uint32) < n) & (rows.view(np.uint32) < n)  # negatives wrap to huge values
+        if not inside.all():
+            keep = np.flatnonzero(inside)
+            if keep.shape[0] == 0:
+                return empty
+            rows, cols, h, intensity, is_obst = rows[keep], cols[keep], h[keep], intensity[keep], is_obst[keep]
+        flat = rows.astype(np.int64) * size + cols
+        is_ground = h < p.ground_max_m
         obst = np.flatnonzero(is_obst)
-
         obst_cells = flat[obst]  # may repeat: every use below is idempotent per cell
-        self._occupancy(world, dx, dy, r2, is_ground | is_obst, is_obst, obst_cells, rows[obst], cols[obst], sx, sy)
+        self._occupancy(world, poly, obst_cells, rows[obst], cols[obst])
         gnd = np.flatnonzero(is_ground)
         self._intensity(world, frame.sweep.frame_id, flat[gnd], intensity[gnd])
         self._elevation(world, flat, h)
         return SweepResult(obst_cells, int(flat.shape[0]), int(gnd.shape[0]), int(obst.shape[0]))
 
-    def _ground_surface(self, rows: AnyArray, cols: AnyArray, z: AnyArray, size: int, ego_z: float) -> AnyArray:
-        """(size, size) float32 ground height (local z) from coarse-tile minima, slope-limited and smoothed."""
-        p = self.p
-        n_t = math.ceil(size / p.tile_cells)
-        tile = (rows // p.tile_cells) * n_t + (cols // p.tile_cells)
-        tmin = np.full(n_t * n_t, np.inf, dtype=np.float32)
-        np.minimum.at(tmin, tile, z)
-        gt: AnyArray = tmin.reshape(n_t, n_t)
-        seen = np.isfinite(gt)
-        if not seen.any():
-            return np.full((size, size), ego_z, dtype=np.float32)
-        kernel = np.ones((3, 3), np.uint8)
-        for _ in range(3):  # grow observed tiles into holes: 3 rings, as far as the 3x3 filters below reach
-            holes = ~np.isfinite(gt)
-            if not holes.any():
-                break
-            gt = np.where(holes, cv2.erode(gt, kernel, borderType=cv2.BORDER_REPLICATE), gt)
-        gt = np.where(np.isfinite(gt), gt, np.float32(ego_z)).astype(np.float32)
-        step = np.float32(p.max_step_m)
-        for _ in range(2):
-            gt = np.minimum(gt, cv2.erode(gt, kernel, borderType=cv2.BORDER_REPLICATE) + step)
-            gt = np.maximum(gt, cv2.medianBlur(gt, 3) - step)
-        gt = cv2.blur(gt, (3, 3), borderType=cv2.BORDER_REPLICATE)
-        full = cv2.resize(gt, (n_t * p.tile_cells, n_t * p.tile_cells), interpolation=cv2.INTER_LINEAR)
-        return np.asarray(full[:size, :size])
-
     def _occupancy(
-        self,
-        world: WorldLayers,
-        dx: AnyArray,
-        dy: AnyArray,
-        r2: AnyArray,
-        solid: AnyArray,
-        is_obst: AnyArray,
-        obst_cells: AnyArray,
-        obst_rows: AnyArray,
-        obst_cols: AnyArray,
-        sx: float,
-        sy: float,
+        self, world: WorldLayers, poly: FloatArray, obst_cells: AnyArray, obst_rows: AnyArray, obst_cols: AnyArray
     ) -> None:
+        """Free cells of the star polygon add ``miss_logodds``, cells holding an obstacle ``hit_logodds``."""
         p, g = self.p, world.grid
-        k = p.n_azimuth
-        sel = np.flatnonzero(solid)
-        az = np.arctan2(dy[sel], dx[sel])
-        b = ((az + np.float32(math.pi)) * np.float32(k / (2 * math.pi))).astype(np.int32) % k
-        r = np.sqrt(r2[sel])
-        far = np.zeros(k, np.float32)
-        np.maximum.at(far, b, r)
-        near = np.full(k, np.inf, np.float32)
-        ob = is_obst[sel]
-        np.minimum.at(near, b[ob], r[ob])
-        free_r = np.where(np.isfinite(near), np.maximum(near - np.float32(g.resolution_m), 0.0), far)
-        # One vertex per bin centre, in accumulator pixels (x = col, y = row, centres at integers).
-        theta = (np.arange(k) + 0.5) * (2 * math.pi / k) - math.pi
-        radius = free_r / g.resolution_m
-        poly = np.column_stack([sx / g.resolution_m - 0.5 + radius * np.cos(theta),
-                                sy / g.resolution_m - 0.5 + radius * np.sin(theta)])
         u0, v0 = (max(0, int(math.floor(v)) - 1) for v in poly.min(axis=0))
         u1, v1 = (min(g.size, int(math.ceil(v)) + 2) for v in poly.max(axis=0))
         lo = world.layers["logodds"]

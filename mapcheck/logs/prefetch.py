@@ -16,9 +16,11 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from multiprocessing.shared_memory import SharedMemory
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from mapcheck.errors import LogError, MapcheckError
 from mapcheck.logs.types import GroundLayer, SensorFrame
@@ -46,6 +48,18 @@ def available() -> bool:
     except OSError:
         return False
     return st.f_bavail * st.f_frsize >= 2 * N_SLOTS * SLOT_BYTES
+
+
+_ALIGN = 64  # each buffer starts on a cache line: numpy runs unaligned arrays on slow paths (2x for fusion)
+
+
+def _offsets(sizes: list[int]) -> tuple[list[int], int]:
+    """Aligned start of each buffer within a slot, and the bytes they span."""
+    offs, pos = [], 0
+    for n in sizes:
+        offs.append(pos)
+        pos = -(-(pos + n) // _ALIGN) * _ALIGN
+    return offs, pos
 
 
 def _key(layer: GroundLayer) -> tuple[str, int]:
@@ -78,6 +92,30 @@ class _Unpickler(pickle.Unpickler):
     def persistent_load(self, pid: Any) -> Any:  # noqa: ANN401 - pickle's protocol
         return self.cache[tuple(pid)]
 
+    def find_class(self, module: str, name: str) -> Any:  # noqa: ANN401 - pickle's protocol
+        found = super().find_class(module, name)
+        if name == "_frombuffer" and module.startswith("numpy"):  # how numpy rebuilds an out-of-band array
+            return _native_frombuffer(found)
+        return found
+
+
+def _canonical(dtype: np.dtype[Any]) -> np.dtype[Any]:
+    """The numpy-owned instance of an unpickled plain native dtype.
+
+    ``ufunc.at`` and other fast paths test the dtype's identity: ``np.maximum.at`` ran 20x slower on arrays
+    rebuilt with an unpickled float32.
+    """
+    if dtype.isbuiltin == 0 and dtype.fields is None and dtype.subdtype is None and dtype.isnative:
+        return np.dtype(dtype.str)
+    return dtype
+
+
+def _native_frombuffer(rebuild: Any) -> Any:  # noqa: ANN401 - numpy's private rebuild function
+    def frombuffer(buf: Any, dtype: np.dtype[Any], shape: Any, order: str) -> Any:  # noqa: ANN401
+        return rebuild(buf, _canonical(dtype), shape, order)
+
+    return frombuffer
+
 
 def _buf(shm: SharedMemory) -> memoryview:
     buf = shm.buf
@@ -92,9 +130,12 @@ def _send(conn: Connection, msg: tuple[Any, ...]) -> None:
         pass
 
 
+Prepare = Callable[[SensorFrame], SensorFrame]
+
+
 def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
-           free: Any) -> None:
-    """Child process: run the replay, put each frame into the next free slot, then send the run's issues."""
+           free: Any, prepare: Prepare | None) -> None:
+    """Child process: replay (and ``prepare``) each frame into the next free slot, then send the run's issues."""
     from mapcheck.logs.replay import LogReplay
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops this process itself
@@ -108,6 +149,8 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
         sent: set[tuple[str, int]] = set()
         slot = 0
         for frame in replay.frames(start_ns, end_ns, prefetch=False):
+            if prepare is not None:
+                frame = prepare(frame)
             buffers: list[pickle.PickleBuffer] = []
             head = io.BytesIO()
             p = _Pickler(head, sent, buffers)
@@ -117,15 +160,14 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
                 sent = {_key(g) for g in frame.ground.values()}
             raws = [b.raw() for b in buffers]
             sizes = [r.nbytes for r in raws]
-            if sum(sizes) <= SLOT_BYTES:
+            offs, span = _offsets(sizes)
+            if span <= SLOT_BYTES:
                 while not free.acquire(timeout=1.0):
                     if os.getppid() != parent_pid:  # the parent is gone: nobody will free a slot
                         return
                 base = slot * SLOT_BYTES
-                off = base
-                for r in raws:
-                    ring[off:off + r.nbytes] = r
-                    off += r.nbytes
+                for r, o in zip(raws, offs, strict=True):
+                    ring[base + o:base + o + r.nbytes] = r
                 conn.send(("frame", head.getvalue(), slot, sizes))
                 slot = (slot + 1) % N_SLOTS
             else:  # an oversized frame goes through the pipe
@@ -143,9 +185,14 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
         conn.close()
 
 
-def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
-                    end_ns: int | None = None) -> Iterator[SensorFrame]:
-    """``replay.frames(start_ns, end_ns)`` with the replay in a forked child; the run's issues land in ``replay``."""
+def prefetch_frames(replay: LogReplay, start_ns: int | None = None, end_ns: int | None = None,
+                    prepare: Prepare | None = None) -> Iterator[SensorFrame]:
+    """``replay.frames(start_ns, end_ns)`` with the replay in a forked child; the run's issues land in ``replay``.
+
+    ``prepare`` (inherited by the fork, never pickled) runs on each frame in the child: the consumer's per-frame
+    work that needs nothing but the frame, done on the other core. It must be deterministic and stateless,
+    since the in-process replay leaves that work to the consumer.
+    """
     import mapcheck.errors as errors
 
     ctx = mp.get_context("fork")
@@ -156,7 +203,8 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
         return
     recv, send = ctx.Pipe(duplex=False)
     free = ctx.Semaphore(N_SLOTS)
-    proc = ctx.Process(target=_child, args=(replay, start_ns, end_ns, send, shm.name, free), daemon=True)
+    proc = ctx.Process(target=_child, args=(replay, start_ns, end_ns, send, shm.name, free, prepare),
+                       daemon=True)
     proc.start()
     send.close()
     cache: dict[tuple[str, int], GroundLayer] = {}
@@ -177,15 +225,15 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None,
                 raise cls(msg[2], where=msg[3], hint=msg[4])
             if kind == "frame":
                 _, head, slot, sizes = msg
+                offs, span = _offsets(sizes)
                 off = slot * SLOT_BYTES
-                blob = bytearray(ring[off:off + sum(sizes)])
+                blob = np.empty(span + _ALIGN, np.uint8)  # numpy aligns to 16; the slice below to _ALIGN
+                start = (-blob.ctypes.data) % _ALIGN
+                blob = blob[start:start + span]
+                blob[:] = np.frombuffer(ring, np.uint8, span, off)
                 free.release()
-                view = memoryview(blob)
-                buffers: list[Any] = []
-                pos = 0
-                for n in sizes:
-                    buffers.append(view[pos:pos + n])
-                    pos += n
+                view = blob.data
+                buffers: list[Any] = [view[o:o + n] for o, n in zip(offs, sizes, strict=True)]
             else:
                 _, head, buffers = msg
             frame = _Unpickler(io.BytesIO(head), cache, buffers).load()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -256,11 +256,14 @@ class LogReplay:
                                       topic=topic, stamp_ns=stamp, skipped_frames=1)
 
     def frames(self, start_ns: int | None = None, end_ns: int | None = None,
-               prefetch: bool | None = None) -> Iterator[SensorFrame]:
+               prefetch: bool | None = None,
+               prepare: Callable[[SensorFrame], SensorFrame] | None = None) -> Iterator[SensorFrame]:
         """Time-aligned SensorFrames, one per usable lidar sweep with stamp in [start_ns, end_ns].
 
         ``prefetch`` (default: config ``logs.prefetch``) replays in a second process where one can be forked
-        (:mod:`mapcheck.logs.prefetch`); the frames and issues are the same either way.
+        (:mod:`mapcheck.logs.prefetch`); the frames and issues are the same either way. ``prepare`` is the
+        consumer's stateless per-frame work, run on each frame in that process (not in-process: there the
+        consumer does it itself), e.g. ``Fuser.prepare_frame``.
         """
         from mapcheck.logs import prefetch as pf
         from mapcheck.logs.framing import run_frames
@@ -271,7 +274,7 @@ class LogReplay:
         if prefetch is None:
             prefetch = bool(self.config.get("logs", "prefetch"))
         if prefetch and pf.available():
-            yield from pf.prefetch_frames(self, start_ns, end_ns)
+            yield from pf.prefetch_frames(self, start_ns, end_ns, prepare)
             return
         self.dynamic_tf_needed = True
         yield from run_frames(self, start_ns, end_ns, decode=True)

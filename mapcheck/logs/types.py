@@ -6,6 +6,7 @@ All stamps are integer nanoseconds of log time. Arrays are numpy; no ROS types l
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -140,3 +141,6 @@ class SensorFrame:
     ground: dict[str, GroundLayer] = field(default_factory=dict)
     pose_source: str = "odometry"
     extrinsic_source: str = "tf"  # tf (from /tf_static or /tf) | config | identity (none found: a default)
+    # Work a consumer already did on this frame in the replay process, by consumer (e.g. fusion's "lidar"
+    # SweepPrep); empty from the in-process replay, where the consumer does it itself.
+    prepared: dict[str, Any] = field(default_factory=dict)

@@ -124,3 +124,26 @@ def test_no_room_in_shared_memory_means_in_process(tmp_path: Path, monkeypatch: 
     path = write_log(tmp_path / "a.mcap", n=4)
     with open_log(path) as r:
         assert len(list(r.frames())) == 4
+
+
+def test_fusion_prepared_in_the_replay_process_is_the_in_process_fusion(tmp_path: Path) -> None:
+    # the lidar work that needs no accumulator runs in the child (Fuser.prepare_frame); the grids are identical
+    from mapcheck.grid.fusion import Fuser
+
+    path = write_log(tmp_path / "a.mcap", n=2 * prefetch.N_SLOTS + 3)
+    grids = []
+    for pf in (False, True):
+        with open_log(path) as r:
+            fuser = Fuser()
+            prepared = 0
+            for frame in r.frames(prefetch=pf, prepare=fuser.prepare_frame):
+                prepared += "lidar" in frame.prepared
+                # numpy's own dtype instances, not unpickled copies: ufunc.at is 20x slower on those
+                assert frame.sweep.intensity.dtype is np.dtype(np.float32)
+                fuser.update(frame)
+            assert prepared == (fuser.n_frames if pf else 0)  # in-process, the fuser prepares each frame itself
+            grids.append(fuser.snapshot())
+    a, b = grids
+    assert a.valid == b.valid and a.valid["lidar"]
+    assert np.array_equal(a.grid, b.grid)
+    assert float(a.grid[a.channels.index("occupancy")].std()) > 0.01  # something was fused
