@@ -1,0 +1,140 @@
+"""Why lines are missed: dump per-frame predictions of evaluation logs, then classify the misses of a range bin.
+
+    .venv/bin/python tools/miss_analysis.py dump OUT_DIR [--model CKPT] LOG=MAP [LOG=MAP ...]
+    .venv/bin/python tools/miss_analysis.py report OUT_DIR --range 40 50 [--list]
+
+``dump`` runs the pipeline as ``mapcheck evaluate`` does (one frame per second) and stores, per log, the
+probability map, the intensity and markings channels, the ground-truth and the predicted segments (ego frame).
+``report`` associates them with Algorithm 1 (8 degrees, 2 m) and counts, for the ground-truth lines of the bin
+that were missed: how many had a prediction within 3 m that failed only on angle (found but fitted rotated),
+how many had no probability above 0.5 on their cells (not detected), how many were barely seen by the lidar;
+and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated.
+Used for the #5 analysis in docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from mapcheck.associate import associate
+from mapcheck.config import Config
+from mapcheck.evaluate import segment_range_m
+from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.grid.spec import GridSpec
+from mapcheck.hdmap import load_map
+from mapcheck.lines import Segment, segments_to_array
+
+
+def dump(out: Path, model: str | None, pairs: list[str]) -> None:
+    from mapcheck.model.infer import Predictor
+    from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+
+    out.mkdir(parents=True, exist_ok=True)
+    pred = Predictor(model, threads=2)
+    (out / "spec.json").write_text(json.dumps(pred.spec.to_dict()))
+    for pair in pairs:
+        log, map_path = pair.split("=", 1)
+        hd = load_map(map_path)
+        probs, gts, segs, chans = [], [], [], []
+        for g, prob, ss in iter_predictions(LogInput((Path(log),)), pred, Config.default(), ReplayStats()):
+            gt = gt_segments_ego(hd, g.map_T_ego.to_se2(), pred.spec)
+            probs.append(prob.astype(np.float16))
+            gts.append(np.array([s.as_array() for s in gt]).reshape(-1, 2, 2))
+            segs.append(np.array([s.as_array() for s in ss]).reshape(-1, 2, 2))
+            chans.append(np.stack([g.channel("intensity"), g.channel("markings")]).astype(np.float16))
+        name = f"{Path(log).parent.name.replace(':', '_')}_{Path(log).stem}"
+        np.savez_compressed(out / f"{name}.npz", prob=np.stack(probs), ch=np.stack(chans),
+                            gt=np.array(gts, dtype=object), seg=np.array(segs, dtype=object))
+        print(name, len(probs), "frames", flush=True)
+
+
+def _angle_deg(a: Segment, b: Segment) -> float:
+    return abs((math.degrees(a.orientation_rad) - math.degrees(b.orientation_rad) + 90.0) % 180.0 - 90.0)
+
+
+def _nearest(s: Segment, others: list[Segment]) -> tuple[float, float] | None:
+    """(centre distance m, angle deg) of the segment in ``others`` whose centre is nearest ``s``'s."""
+    if not others:
+        return None
+    d = [float(np.hypot(*(o.midpoint - s.midpoint))) for o in others]
+    k = int(np.argmin(d))
+    return d[k], _angle_deg(s, others[k])
+
+
+def report(out: Path, lo: float, hi: float, listing: bool) -> None:
+    spec = GridSpec.from_dict(json.loads((out / "spec.json").read_text()))
+    misses, fps, n_gt, n_tp = [], [], 0, 0
+    for fn in sorted(out.glob("*.npz")):
+        d = np.load(fn, allow_pickle=True)  # our own dump (object arrays of segment coordinates)
+        for k in range(d["prob"].shape[0]):
+            gt = [Segment(a[0], a[1], frame="ego") for a in d["gt"][k]]
+            sg = [Segment(a[0], a[1], frame="ego") for a in d["seg"][k]]
+            res = associate(gt, sg, 8.0, 0.0, EVAL_MAX_DIST_M) if gt and sg else None
+            matched = {m.gt_index for m in res.matches} if res else set()
+            prob, ch = d["prob"][k].astype(np.float32), d["ch"][k].astype(np.float32)
+            rng = segment_range_m(segments_to_array(gt)) if gt else np.zeros(0)
+            for i, s in enumerate(gt):
+                if not lo <= rng[i] < hi:
+                    continue
+                n_gt += 1
+                if i in matched:
+                    n_tp += 1
+                    continue
+                cells = spec.rasterize_lines([s.as_array()], 0.3).astype(bool)
+                misses.append({
+                    "log": fn.stem, "frame": k, "range_m": round(float(rng[i]), 1),
+                    "p_max": float(prob[cells].max()) if cells.any() else 0.0,
+                    "seen": float(np.mean(ch[0][cells] > 0)) if cells.any() else 0.0,
+                    "nearest_pred": _nearest(s, sg),
+                })
+            prng = segment_range_m(segments_to_array(sg)) if sg else np.zeros(0)
+            unmatched = set(res.unmatched_pred) if res else set(range(len(sg)))
+            for j in sorted(unmatched):
+                if lo <= prng[j] < hi:
+                    fps.append({"log": fn.stem, "frame": k, "range_m": round(float(prng[j]), 1),
+                                "nearest_gt": _nearest(sg[j], gt)})
+    rotated = [m for m in misses if m["nearest_pred"] and m["nearest_pred"][0] < 3.0 and m["nearest_pred"][1] > 8.0]
+    print(f"{lo:g}-{hi:g} m: {n_gt} ground-truth views, {n_tp} matched, {len(misses)} missed, "
+          f"{len(fps)} unmatched predictions")
+    err = float(np.median([m["nearest_pred"][1] for m in rotated])) if rotated else float("nan")
+    print(f"missed, found but rotated > 8 deg (a prediction within 3 m): {len(rotated)}; "
+          f"angle error median {err:.1f} deg")
+    print(f"missed, no probability > 0.5 on the line: {sum(m['p_max'] < 0.5 for m in misses)}; "
+          f"lidar saw < 30 % of its cells: {sum(m['seen'] < 0.3 for m in misses)}")
+    fp_rot = [f for f in fps if f["nearest_gt"] and f["nearest_gt"][0] < 3.0 and f["nearest_gt"][1] > 8.0]
+    print(f"unmatched predictions on a line but rotated > 8 deg: {len(fp_rot)}; nothing within 5 m: "
+          f"{sum(1 for f in fps if not f['nearest_gt'] or f['nearest_gt'][0] >= 5.0)}")
+    print("misses per log:", dict(Counter(m["log"] for m in misses).most_common()))
+    if listing:
+        for m in misses:
+            print("miss", m)
+        for f in fps:
+            print("unmatched", f)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    a = sub.add_parser("dump")
+    a.add_argument("out", type=Path)
+    a.add_argument("pairs", nargs="+", help="LOG=MAP")
+    a.add_argument("--model", default=None)
+    b = sub.add_parser("report")
+    b.add_argument("out", type=Path)
+    b.add_argument("--range", nargs=2, type=float, default=(40.0, 50.0))
+    b.add_argument("--list", action="store_true")
+    args = ap.parse_args()
+    if args.cmd == "dump":
+        dump(args.out, args.model, args.pairs)
+    else:
+        report(args.out, args.range[0], args.range[1], args.list)
+
+
+if __name__ == "__main__":
+    main()
