@@ -135,7 +135,11 @@ Prepare = Callable[[SensorFrame], SensorFrame]
 
 def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
            free: Any, prepare: Prepare | None) -> None:
-    """Child process: replay (and ``prepare``) each frame into the next free slot, then send the run's issues."""
+    """Child process: replay each frame into the next free slot, then send the run's issues.
+
+    A frame is ``prepare``d here when the parent was behind at the previous slot (at most one slot was free): the
+    work goes to whichever process has time, and the rest arrive unprepared for the consumer to do it.
+    """
     from mapcheck.logs.replay import LogReplay
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops this process itself
@@ -148,8 +152,9 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
         replay = LogReplay(parent.paths, parent.config, parent.map_frame)
         sent: set[tuple[str, int]] = set()
         slot = 0
+        behind = True
         for frame in replay.frames(start_ns, end_ns, prefetch=False):
-            if prepare is not None:
+            if prepare is not None and behind:
                 frame = prepare(frame)
             buffers: list[pickle.PickleBuffer] = []
             head = io.BytesIO()
@@ -162,9 +167,15 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
             sizes = [r.nbytes for r in raws]
             offs, span = _offsets(sizes)
             if span <= SLOT_BYTES:
-                while not free.acquire(timeout=1.0):
-                    if os.getppid() != parent_pid:  # the parent is gone: nobody will free a slot
-                        return
+                if free.acquire(block=False):  # behind: this was the ring's last free slot
+                    behind = not free.acquire(block=False)
+                    if not behind:
+                        free.release()
+                else:
+                    behind = True
+                    while not free.acquire(timeout=1.0):
+                        if os.getppid() != parent_pid:  # the parent is gone: nobody will free a slot
+                            return
                 base = slot * SLOT_BYTES
                 for r, o in zip(raws, offs, strict=True):
                     ring[base + o:base + o + r.nbytes] = r
@@ -189,9 +200,10 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None, end_ns: int 
                     prepare: Prepare | None = None) -> Iterator[SensorFrame]:
     """``replay.frames(start_ns, end_ns)`` with the replay in a forked child; the run's issues land in ``replay``.
 
-    ``prepare`` (inherited by the fork, never pickled) runs on each frame in the child: the consumer's per-frame
-    work that needs nothing but the frame, done on the other core. It must be deterministic and stateless,
-    since the in-process replay leaves that work to the consumer.
+    ``prepare`` (inherited by the fork, never pickled) is the consumer's per-frame work that needs nothing but
+    the frame. The child runs it on the frames it sends while the parent is behind (load balancing between the
+    two cores) and leaves it to the consumer on the others, as the in-process replay does on all; it must
+    therefore be deterministic and stateless.
     """
     import mapcheck.errors as errors
 

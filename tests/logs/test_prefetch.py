@@ -126,11 +126,15 @@ def test_no_room_in_shared_memory_means_in_process(tmp_path: Path, monkeypatch: 
         assert len(list(r.frames())) == 4
 
 
-def test_fusion_prepared_in_the_replay_process_is_the_in_process_fusion(tmp_path: Path) -> None:
-    # the lidar work that needs no accumulator runs in the child (Fuser.prepare_frame); the grids are identical
+@pytest.mark.parametrize("slow_consumer", [False, True])
+def test_fusion_prepared_in_the_replay_process_is_the_in_process_fusion(tmp_path: Path, slow_consumer: bool) -> None:
+    # the lidar work that needs no accumulator runs in the child (Fuser.prepare_frame) on the frames it sends
+    # while the parent is behind, and in the parent on the others; the grids are identical either way
+    import time
+
     from mapcheck.grid.fusion import Fuser
 
-    path = write_log(tmp_path / "a.mcap", n=2 * prefetch.N_SLOTS + 3)
+    path = write_log(tmp_path / "a.mcap", n=3 * prefetch.N_SLOTS + 3)
     grids = []
     for pf in (False, True):
         with open_log(path) as r:
@@ -140,8 +144,15 @@ def test_fusion_prepared_in_the_replay_process_is_the_in_process_fusion(tmp_path
                 prepared += "lidar" in frame.prepared
                 # numpy's own dtype instances, not unpickled copies: ufunc.at is 20x slower on those
                 assert frame.sweep.intensity.dtype is np.dtype(np.float32)
+                if slow_consumer:
+                    time.sleep(0.05)  # the ring fills: the child prepares what it sends
                 fuser.update(frame)
-            assert prepared == (fuser.n_frames if pf else 0)  # in-process, the fuser prepares each frame itself
+            if not pf:
+                assert prepared == 0  # in-process, the fuser prepares each frame itself
+            elif slow_consumer:
+                assert prepared >= fuser.n_frames - prefetch.N_SLOTS - 1
+            else:
+                assert prepared >= 1  # the first frame; the rest depends on which side is faster
             grids.append(fuser.snapshot())
     a, b = grids
     assert a.valid == b.valid and a.valid["lidar"]
