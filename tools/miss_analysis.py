@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/miss_analysis.py dump OUT_DIR [--model CKPT] LOG=MAP [LOG=MAP ...]
     .venv/bin/python tools/miss_analysis.py report OUT_DIR --range 40 50 [--list]
+    .venv/bin/python tools/miss_analysis.py score OUT_DIR [--model CKPT] --min-length 1.0 1.3
 
 ``dump`` runs the pipeline as ``mapcheck evaluate`` does (one frame per second) and stores, per log, the
 probability map, the intensity and markings channels, the ground-truth and the predicted segments (ego frame).
@@ -9,7 +10,9 @@ probability map, the intensity and markings channels, the ground-truth and the p
 that were missed: how many had a prediction within 3 m that failed only on angle (found but fitted rotated),
 how many had no probability above 0.5 on their cells (not detected), how many were barely seen by the lidar;
 and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated.
-Used for the #5 analysis in docs/results.md.
+``score`` re-extracts the segments from the stored probabilities with the checkpoint's threshold and each
+``--min-length`` (the rest as `validate`'s defaults) and prints F1 per bin: the extraction step, without the
+network. Used for the #5 analysis in docs/results.md.
 """
 
 from __future__ import annotations
@@ -118,6 +121,29 @@ def report(out: Path, lo: float, hi: float, listing: bool) -> None:
             print("unmatched", f)
 
 
+def score(out: Path, model: str | None, min_lengths: list[float]) -> None:
+    from mapcheck.evaluate import RangeBinnedMetrics
+    from mapcheck.lines import mask_to_segments
+    from mapcheck.model.infer import Predictor
+    from mapcheck.pipeline import model_threshold
+
+    cfg = Config.default()
+    pred = Predictor(model, threads=1)
+    spec = GridSpec.from_dict(json.loads((out / "spec.json").read_text()))
+    thr = model_threshold(pred, cfg)
+    merge = [float(cfg.get("lines", k)) for k in ("merge_dist_m", "merge_angle_deg", "merge_max_gap_m")]
+    data = [np.load(fn, allow_pickle=True) for fn in sorted(out.glob("*.npz"))]  # our own dump
+    for ml in min_lengths:
+        m = RangeBinnedMetrics()
+        for d in data:
+            for k in range(d["prob"].shape[0]):
+                gt = [Segment(a[0], a[1], frame="ego") for a in d["gt"][k]]
+                segs = mask_to_segments(d["prob"][k].astype(np.float32), spec, thr, 3, ml, *merge)
+                m.add_frame(gt, segs, 8.0, 0.0, EVAL_MAX_DIST_M)
+        f1 = [b["f1"] or 0.0 for b in m.to_json()["bins"]]
+        print(f"min_length {ml:g} m: F1 {' / '.join(f'{x * 100:.1f}' for x in f1)}; mean {np.mean(f1):.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -129,9 +155,15 @@ def main() -> None:
     b.add_argument("out", type=Path)
     b.add_argument("--range", nargs=2, type=float, default=(40.0, 50.0))
     b.add_argument("--list", action="store_true")
+    c = sub.add_parser("score")
+    c.add_argument("out", type=Path)
+    c.add_argument("--model", default=None)
+    c.add_argument("--min-length", nargs="+", type=float, default=[1.0])
     args = ap.parse_args()
     if args.cmd == "dump":
         dump(args.out, args.model, args.pairs)
+    elif args.cmd == "score":
+        score(args.out, args.model, args.min_length)
     else:
         report(args.out, args.range[0], args.range[1], args.list)
 
