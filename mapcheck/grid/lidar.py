@@ -7,8 +7,8 @@ result is the same.
 
 Prepare:
 
-1. points -> map frame -> cells relative to the sensor's cell (points more than the accumulator's size from the
-   sensor, or within ``min_range_m`` of it, or far below the wheels are dropped);
+1. points -> map frame -> cells of a window around the sensor's cell (points more than the accumulator's size
+   from the sensor, or within ``min_range_m`` of it, or far below the wheels are dropped);
 2. ground: the minimum z per coarse tile (``tile_cells`` cells square), holes filled from neighbours, clipped
    from above by the neighbours' minimum + ``max_step_m`` (a car roof is not ground) and from below by the
    neighbours' median - ``max_step_m`` (a lone low outlier is not ground), smoothed, and interpolated
@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from mapcheck.grid.accumulator import WorldLayers
+from mapcheck.grid.spec import WorldGrid
 from mapcheck.logs.types import SensorFrame
 from mapcheck.typing import AnyArray, Float32Array, FloatArray, Int32Array, IntArray
 
@@ -84,17 +85,16 @@ LIDAR_LAYERS: dict[str, tuple[float, type[np.generic]]] = {
 class SweepPrep:
     """The part of a sweep's integration that needs only the sweep and its pose, not the accumulator.
 
-    Cells are relative to the reference cell ``ref_ij`` (global cell (i, j) = (col, row), see WorldGrid) that holds
-    the sensor, so a prep made in the replay process fits whatever window the accumulator has moved to:
-    ``rows``/``cols`` (N,) int32 of the kept points, ``h`` (N,) their height above the sweep's ground surface,
-    ``intensity`` (N,) raw, ``dx``/``dy`` (N,) their map-axis offsets from the sensor (metres), which sits at
-    ``sensor_xy`` metres within the reference cell.
+    Cells are those of ``window``, a WorldGrid of twice the accumulator's size centred on the sensor's cell, so
+    a prep made in the replay process fits whatever window the accumulator has moved to (both lie on the
+    global cell lattice): ``rows``/``cols`` (N,) int32 of the kept points, ``h`` (N,) their height above the
+    sweep's ground surface, ``intensity`` (N,) raw, ``dx``/``dy`` (N,) their map-axis offsets from the sensor
+    (metres), which sits at ``sensor_local`` (``window``'s local coordinates, metres).
     """
 
     params: LidarParams
-    reach_cells: int
-    ref_ij: tuple[int, int]
-    sensor_xy: tuple[float, float]
+    window: WorldGrid
+    sensor_local: tuple[float, float]
     rows: Int32Array
     cols: Int32Array
     h: Float32Array
@@ -114,20 +114,17 @@ def prepare_sweep(frame: SensorFrame, p: LidarParams, resolution_m: float, reach
         return None
     map_T_sensor = frame.map_T_base.compose(frame.base_T_sensor)
     t = map_T_sensor.translation
-    ref_i, ref_j = math.floor(float(t[0]) / resolution_m), math.floor(float(t[1]) / resolution_m)
-    sx, sy = float(t[0]) - ref_i * resolution_m, float(t[1]) - ref_j * resolution_m  # sensor in its cell, 0..res
-    t_local = np.array([sx, sy, float(t[2])], dtype=np.float32)
+    window = WorldGrid(resolution_m, 2 * reach_cells).centred_on(t[:2])
+    t_local = t.copy()
+    t_local[:2] -= window.corner_m
+    sx, sy = float(t_local[0]), float(t_local[1])
     rot = map_T_sensor.rotation.astype(np.float32)
-    xyz = rot @ np.ascontiguousarray(pts, dtype=np.float32).T + t_local[:, None]
+    xyz = rot @ np.ascontiguousarray(pts, dtype=np.float32).T + t_local.astype(np.float32)[:, None]
     x, y, z = xyz[0], xyz[1], xyz[2]
     dx, dy = x - np.float32(sx), y - np.float32(sy)
     r2 = dx * dx + dy * dy
-    inv = np.float32(1.0 / resolution_m)
-    cols = np.floor(x * inv).astype(np.int32)
-    rows = np.floor(y * inv).astype(np.int32)
+    rows, cols, near = window.local_to_index(x, y)
     ego_z = float(frame.map_T_base.translation[2])
-    span = np.uint32(2 * reach_cells)
-    near = ((cols + reach_cells).view(np.uint32) < span) & ((rows + reach_cells).view(np.uint32) < span)
     # Within reach, beyond the ego body, and not far below the wheels (noise; also drops NaN z).
     keep = np.flatnonzero(near & (r2 > np.float32(p.min_range_m**2)) & (z > np.float32(ego_z - 5.0)))
     if keep.shape[0] == 0:
@@ -135,14 +132,14 @@ def prepare_sweep(frame: SensorFrame, p: LidarParams, resolution_m: float, reach
     intensity = np.asarray(frame.sweep.intensity, dtype=np.float32)
     if keep.shape[0] < rows.shape[0]:  # most sweeps keep every point: no gather then
         rows, cols, z, dx, dy, intensity = rows[keep], cols[keep], z[keep], dx[keep], dy[keep], intensity[keep]
-    ground = _ground_at_points(p, rows + reach_cells, cols + reach_cells, z, 2 * reach_cells, ego_z)
-    return SweepPrep(p, reach_cells, (ref_i, ref_j), (sx, sy), rows, cols, z - ground, intensity, dx, dy)
+    ground = _ground_at_points(p, rows, cols, z, ego_z)
+    return SweepPrep(p, window, (sx, sy), rows, cols, z - ground, intensity, dx, dy)
 
 
-def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArray, size: int, ego_z: float) -> AnyArray:
+def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArray, ego_z: float) -> AnyArray:
     """(N,) ground height (z) under each point: coarse-tile minima, slope-limited and smoothed, then bilinear.
 
-    ``rows``/``cols`` are cells of a (size, size) window; only the tiles' bounding box is rastered.
+    ``rows``/``cols`` are non-negative cells; only the tiles' bounding box is rastered.
     """
     tr, tc = rows // p.tile_cells, cols // p.tile_cells
     r0, c0 = int(tr.min()), int(tc.min())
@@ -177,7 +174,7 @@ def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArra
 
 
 def _free_polygon(p: LidarParams, resolution_m: float, prep: SweepPrep, is_obst: AnyArray) -> FloatArray:
-    """(K, 2) star polygon of free space around the sensor, in pixels of the reference cell's lattice.
+    """(K, 2) star polygon of free space around the sensor, in pixels of ``prep.window``.
 
     Per azimuth bin: the nearest obstacle less a cell, else the farthest ground or obstacle return.
     """
@@ -196,7 +193,7 @@ def _free_polygon(p: LidarParams, resolution_m: float, prep: SweepPrep, is_obst:
     # One vertex per bin centre, in pixels (x = col, y = row, centres at integers).
     theta = (np.arange(k) + 0.5) * (2 * math.pi / k) - math.pi
     radius = free_r / resolution_m
-    sx, sy = prep.sensor_xy
+    sx, sy = prep.sensor_local
     return np.column_stack([sx / resolution_m - 0.5 + radius * np.cos(theta),
                             sy / resolution_m - 0.5 + radius * np.sin(theta)])
 
@@ -221,11 +218,11 @@ class LidarIntegrator:
         p, g = self.p, world.grid
         size = g.size
         empty = SweepResult(np.zeros(0, np.int64), 0, 0, 0)
-        if prep is None or prep.params != p or prep.reach_cells != size:
+        if prep is None or prep.params != p or prep.window.size != 2 * size:
             prep = self.prepare(frame, world)
         if prep is None:
             return empty
-        off_c, off_r = prep.ref_ij[0] - g.origin_i, prep.ref_ij[1] - g.origin_j
+        off_c, off_r = prep.window.origin_i - g.origin_i, prep.window.origin_j - g.origin_j
         h, intensity = prep.h, prep.intensity
         is_obst = (h > p.obstacle_min_m) & (h < p.obstacle_max_m)
         poly = _free_polygon(p, g.resolution_m, prep, is_obst) + np.array([off_c, off_r], np.float64)

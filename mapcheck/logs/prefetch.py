@@ -167,8 +167,8 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
             sizes = [r.nbytes for r in raws]
             offs, span = _offsets(sizes)
             if span <= SLOT_BYTES:
-                if free.acquire(block=False):  # behind: this was the ring's last free slot
-                    behind = not free.acquire(block=False)
+                if free.acquire(block=False):
+                    behind = not free.acquire(block=False)  # behind: that was the ring's last free slot
                     if not behind:
                         free.release()
                 else:

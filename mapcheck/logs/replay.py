@@ -262,8 +262,8 @@ class LogReplay:
 
         ``prefetch`` (default: config ``logs.prefetch``) replays in a second process where one can be forked
         (:mod:`mapcheck.logs.prefetch`); the frames and issues are the same either way. ``prepare`` is the
-        consumer's stateless per-frame work, run on each frame in that process (not in-process: there the
-        consumer does it itself), e.g. ``Fuser.prepare_frame``.
+        consumer's stateless per-frame work (e.g. ``Fuser.prepare_frame``): that process runs it on the frames
+        it sends while the consumer is behind, and the consumer does it for the rest (in-process, for all).
         """
         from mapcheck.logs import prefetch as pf
         from mapcheck.logs.framing import run_frames

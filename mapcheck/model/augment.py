@@ -3,9 +3,9 @@
 Rotation: the whole scene turns by ``angle`` degrees about the ego origin (the grid point at ego x = y = 0,
 i.e. continuous cell (ahead_m / res, side_m / res)); positive angles turn it counter-clockwise seen from above
 (ego +x towards +y). Inputs are resampled bilinearly, the mask by nearest neighbour with the same matrix, so
-both stay aligned; cells rotated in from outside the grid are 0 (no data). Targets are then recomputed from
-the rotated mask. Cells rotated in from outside the grid hold "not observed": 0, except ``occupancy``, which is
-0.5 there when the lidar channel has data (fusion's unknown). The traffic direction channels (``traffic_cos``,
+both stay aligned. Targets are then recomputed from the rotated mask. Cells rotated in from outside the grid
+hold "not observed": 0, except ``occupancy``, which is 0.5 there when the lidar channel has data (fusion's
+unknown). The traffic direction channels (``traffic_cos``,
 ``traffic_sin``: a vector relative to the ego heading) are turned by the same angle, so traffic still runs
 along the rotated roads. The grid is 320 x 256 and not centred on the ego, so 90-degree turns would move most of
 the view out of the grid; the default recipe draws up to 45 degrees, which covers the 60-120 degree crossings
