@@ -112,7 +112,7 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True, prepare: bool 
 
     steal0, total0 = cpu_ticks()
     t = time.perf_counter()
-    t_fuse, count, pts = 0.0, 0, 0
+    t_fuse, count, pts, prepared = 0.0, 0, 0, 0
     mode = "in-process replay"
     if prefetch:
         mode = "replay in a second process" + (", lidar prepared there" if prepare else "")
@@ -123,7 +123,7 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True, prepare: bool 
             a = time.perf_counter()
             f.update(x)
             t_fuse += time.perf_counter() - a
-            count, pts = count + 1, pts + x.sweep.n_points
+            count, pts, prepared = count + 1, pts + x.sweep.n_points, prepared + ("lidar" in x.prepared)
         log_s = rep.duration_s
     wall = time.perf_counter() - t
     steal1, total1 = cpu_ticks()
@@ -131,7 +131,7 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True, prepare: bool 
     print(
         f"replay+fusion {label}: {count} sweeps ({pts / max(count, 1):.0f} pts), {log_s:.1f} s of log in "
         f"{wall:.2f} s wall (fusion {t_fuse:.2f} s, replay+open {wall - t_fuse:.2f} s) = {log_s / wall:.1f}x real "
-        f"time; CPU steal {steal:.0f} %"
+        f"time; CPU steal {steal:.0f} %" + (f"; {prepared} frames prepared in the replay process" if prepare else "")
     )
     return log_s / wall
 

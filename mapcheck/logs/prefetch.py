@@ -102,8 +102,8 @@ class _Unpickler(pickle.Unpickler):
 def _canonical(dtype: np.dtype[Any]) -> np.dtype[Any]:
     """The numpy-owned instance of an unpickled plain native dtype.
 
-    ``ufunc.at`` and other fast paths test the dtype's identity: ``np.maximum.at`` ran 20x slower on arrays
-    rebuilt with an unpickled float32.
+    ``ufunc.at`` and other fast paths test the dtype's identity: fusion ran 2.2-2.4x slower on arrays rebuilt
+    with an unpickled float32 (``benchmarks/bench_prefetch_frames.py --raw-dtypes``).
     """
     if dtype.isbuiltin == 0 and dtype.fields is None and dtype.subdtype is None and dtype.isnative:
         return np.dtype(dtype.str)
