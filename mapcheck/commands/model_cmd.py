@@ -22,6 +22,8 @@ import click
 @click.option("--batch-size", type=int)
 @click.option("--threads", type=int, help="Torch CPU threads.")
 @click.option("--seed", type=int)
+@click.option("--init", "init_from", type=click.Path(dir_okay=False),
+              help="Start from this checkpoint's weights (fine-tune, e.g. the default on your fleet's logs).")
 @click.option("--fresh", is_flag=True, help="Ignore an existing resume file and start from scratch.")
 @click.option("--json", "as_json", is_flag=True, help="Print the final metrics as JSON.")
 @click.option("--quiet", is_flag=True, help="No per-epoch lines.")
@@ -36,6 +38,7 @@ def train_cmd(
     batch_size: int | None,
     threads: int | None,
     seed: int | None,
+    init_from: str | None,
     fresh: bool,
     as_json: bool,
     quiet: bool,
@@ -52,6 +55,7 @@ def train_cmd(
         batch_size=batch_size,
         threads=threads,
         seed=seed,
+        init_from=init_from,
     )
     log = None if quiet else (lambda msg: click.echo(msg, err=as_json))
     metrics = train(dataset, out_ckpt, cfg, resume=not fresh, log=log)

@@ -11,14 +11,16 @@ observation, id 4 "other" counts as none of the three).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from mapcheck.geo import SE2, SE3
 from mapcheck.grid.accumulator import WorldLayers
+from mapcheck.grid.spec import WorldGrid
 from mapcheck.logs.types import GroundLayer
-from mapcheck.typing import AnyArray, FloatArray
+from mapcheck.typing import AnyArray, BoolArray, Float32Array, FloatArray
 
 SEMANTIC_CHANNELS: tuple[tuple[str, int], ...] = (("sem_road", 1), ("sem_sidewalk", 2), ("sem_grass", 3))
 CAMERA_LAYERS: dict[str, tuple[float, type[np.generic]]] = {
@@ -46,62 +48,101 @@ def _layer_pixel_T_map(layer: GroundLayer, map_T_grid: SE2) -> FloatArray:
     return np.asarray(px_T_grid @ map_T_grid.inverse().matrix, dtype=np.float64)
 
 
-def integrate_ground_layer(world: WorldLayers, layer: GroundLayer, map_T_base: SE3) -> bool:
-    """Warp one layer into the accumulator; True when it covered any accumulator cell."""
+@dataclass(frozen=True)
+class LayerPrep:
+    """A ground layer warped onto the global cell lattice (``WorldGrid`` cells), free of accumulator state.
+
+    ``value`` (H, W) float32 covers global cells ``origin_i .. origin_i + W - 1`` (columns) and ``origin_j ..``
+    (rows): the paint likelihood 0..1 (markings) or the class id (semantics) where ``seen``, else 0.
+    """
+
+    name: str
+    stamp_ns: int
+    resolution_m: float
+    origin_i: int
+    origin_j: int
+    value: Float32Array
+    seen: BoolArray
+
+
+def prepare_ground_layer(layer: GroundLayer, map_T_base: SE3, resolution_m: float) -> LayerPrep | None:
+    """The layer resampled to the cells of a ``resolution_m`` lattice that it covers (None: nothing usable)."""
+    if layer.name not in ("markings", "semantics"):
+        return None
     values = np.asarray(layer.values, dtype=np.float32)
     if values.ndim != 2 or values.size == 0 or not math.isfinite(layer.resolution_m) or layer.resolution_m <= 0:
-        return False
+        return None
     map_T_grid = layer_pose_in_map(layer, map_T_base)
     finite = np.isfinite(values)
     rows_seen, cols_seen = np.flatnonzero(finite.any(axis=1)), np.flatnonzero(finite.any(axis=0))
     if rows_seen.shape[0] == 0:
-        return False
+        return None
     # Only the part the camera saw (a wedge): crop the raster to it and move its origin accordingly.
     r0, r1, c0, c1 = int(rows_seen[0]), int(rows_seen[-1]) + 1, int(cols_seen[0]), int(cols_seen[-1]) + 1
     values, finite = values[r0:r1, c0:c1], finite[r0:r1, c0:c1]
     map_T_grid = map_T_grid.compose(SE2(c0 * layer.resolution_m, r0 * layer.resolution_m, 0.0))
-    acc_T_map = world.grid.pixel_T_map()
+    lattice_T_map = WorldGrid(resolution_m, 1).pixel_T_map()  # global cell pixels (centres at integers)
     lay_T_map = _layer_pixel_T_map(layer, map_T_grid)
-    # Bounding box of the layer in accumulator pixels.
+    # Bounding box of the layer in global cell pixels.
     h, w = values.shape
     corners_grid = np.array([[0, 0], [w, 0], [0, h], [w, h]], dtype=np.float64) * layer.resolution_m
-    corners_map = map_T_grid.apply(corners_grid)
-    uv = corners_map @ acc_T_map[:2, :2].T + acc_T_map[:2, 2]
-    size = world.grid.size
-    u0, v0 = max(0, int(math.floor(uv[:, 0].min()))), max(0, int(math.floor(uv[:, 1].min())))
-    u1, v1 = min(size, int(math.ceil(uv[:, 0].max())) + 1), min(size, int(math.ceil(uv[:, 1].max())) + 1)
+    uv = map_T_grid.apply(corners_grid) @ lattice_T_map[:2, :2].T + lattice_T_map[:2, 2]
+    u0, v0 = int(math.floor(uv[:, 0].min())), int(math.floor(uv[:, 1].min()))
+    u1, v1 = int(math.ceil(uv[:, 0].max())) + 1, int(math.ceil(uv[:, 1].max())) + 1
+    # Box pixel (x, y) = global cell pixel (u0 + x, v0 + y) -> map -> layer pixel.
+    box_T_lattice = np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
+    m = (lay_T_map @ np.linalg.inv(lattice_T_map) @ box_T_lattice)[:2]
+    dsize = (u1 - u0, v1 - v0)
+    if layer.name == "markings":
+        filled = np.where(finite, values, np.float32(0.0))  # float32 throughout (a 0.0 would make it float64)
+        num = _warp(filled, m, dsize, cv2.INTER_LINEAR)
+        den = _warp(finite.astype(np.float32), m, dsize, cv2.INTER_LINEAR)
+        seen = den > 0.5
+        value = np.where(seen, np.clip(num / np.maximum(den, np.float32(1e-6)), 0.0, 1.0), np.float32(0.0))
+    else:
+        cls = np.where(finite, np.round(values), np.float32(0.0))
+        value = _warp(cls, m, dsize, cv2.INTER_NEAREST)
+        seen = (value >= 1) & (value <= 255)
+    if not seen.any():
+        return None
+    return LayerPrep(layer.name, int(layer.stamp_ns), resolution_m, u0, v0, value.astype(np.float32), seen)
+
+
+def integrate_ground_layer(
+    world: WorldLayers, layer: GroundLayer, map_T_base: SE3, prep: LayerPrep | None = None
+) -> bool:
+    """Warp one layer into the accumulator; True when it covered any accumulator cell.
+
+    ``prep`` is the layer's ``prepare_ground_layer`` result when another process made it.
+    """
+    g = world.grid
+    if prep is None or (prep.name, prep.stamp_ns, prep.resolution_m) != (layer.name, layer.stamp_ns, g.resolution_m):
+        prep = prepare_ground_layer(layer, map_T_base, g.resolution_m)
+    if prep is None:
+        return False
+    # The box's overlap with the accumulator, in accumulator cells and in box cells.
+    h, w = prep.value.shape
+    u0, v0 = max(0, prep.origin_i - g.origin_i), max(0, prep.origin_j - g.origin_j)
+    u1, v1 = min(g.size, prep.origin_i - g.origin_i + w), min(g.size, prep.origin_j - g.origin_j + h)
     if u0 >= u1 or v0 >= v1:
         return False
-    # Accumulator pixel (u0 + x, v0 + y) -> map -> layer pixel.
-    box_T_acc = np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
-    m = (lay_T_map @ np.linalg.inv(acc_T_map) @ box_T_acc)[:2]
-    if layer.name == "markings":
-        seen = finite.astype(np.float32)
-        filled = np.where(finite, values, np.float32(0.0))  # float32 throughout (a 0.0 would make it float64)
-        num = _warp(filled, m, (u1 - u0, v1 - v0), cv2.INTER_LINEAR)
-        den = _warp(seen, m, (u1 - u0, v1 - v0), cv2.INTER_LINEAR)
-        ok = den > 0.5
-        if not ok.any():
-            return False
-        w = _weights(world.layers["markings_n"][v0:v1, u0:u1], ok)
+    bu, bv = u0 - (prep.origin_i - g.origin_i), v0 - (prep.origin_j - g.origin_j)
+    ok = prep.seen[bv:bv + v1 - v0, bu:bu + u1 - u0]
+    if not ok.any():
+        return False
+    value = prep.value[bv:bv + v1 - v0, bu:bu + u1 - u0]
+    if prep.name == "markings":
+        wgt = _weights(world.layers["markings_n"][v0:v1, u0:u1], ok)
         dst = world.layers["markings"][v0:v1, u0:u1]
-        obs = np.clip(num / np.maximum(den, np.float32(1e-6)), 0.0, 1.0)
-        dst += w * (obs - dst)
+        dst += wgt * (value - dst)
         return True
-    if layer.name == "semantics":
-        cls = np.where(finite, np.round(values), np.float32(0.0))
-        warped = _warp(cls, m, (u1 - u0, v1 - v0), cv2.INTER_NEAREST)
-        ok = (warped >= 1) & (warped <= 255)
-        if not ok.any():
-            return False
-        w = _weights(world.layers["semantics_n"][v0:v1, u0:u1], ok)
-        keep = np.float32(1.0) - w
-        for name, k in SEMANTIC_CHANNELS:  # dst <- (1 - w) dst + w [class == k]
-            dst = world.layers[name][v0:v1, u0:u1]
-            cv2.multiply(dst, keep, dst=dst)
-            cv2.add(dst, w, dst=dst, mask=(warped == k).view(np.uint8))
-        return True
-    return False
+    wgt = _weights(world.layers["semantics_n"][v0:v1, u0:u1], ok)
+    keep = np.float32(1.0) - wgt
+    for name, k in SEMANTIC_CHANNELS:  # dst <- (1 - w) dst + w [class == k]
+        dst = world.layers[name][v0:v1, u0:u1]
+        cv2.multiply(dst, keep, dst=dst)
+        cv2.add(dst, wgt, dst=dst, mask=(value == k).view(np.uint8))
+    return True
 
 
 def _weights(count: AnyArray, ok: AnyArray) -> AnyArray:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from mapcheck.config import Config
 from mapcheck.errors import InputError
 from mapcheck.geo import SE3
 from mapcheck.grid.accumulator import WorldLayers
-from mapcheck.grid.camera import CAMERA_LAYERS, SEMANTIC_CHANNELS, integrate_ground_layer
+from mapcheck.grid.camera import CAMERA_LAYERS, SEMANTIC_CHANNELS, integrate_ground_layer, prepare_ground_layer
 from mapcheck.grid.lidar import LIDAR_LAYERS, LidarIntegrator, LidarParams
 from mapcheck.grid.spec import GridSpec, WorldGrid
 from mapcheck.grid.tracking import LidarTracker, TrackerParams, cluster_obstacles
@@ -127,6 +127,7 @@ class Fuser:
         self._log_tracks = False
         self._derived_used = False
         self._ground_stamps: dict[str, int] = {}
+        self._prepared_stamps: dict[str, int] = {}  # prepare_frame's own (it may run in another process)
         self._tracks_stamp: int | None = None
         self._pose: SE3 | None = None
         self._stamp_ns: int | None = None
@@ -155,7 +156,7 @@ class Fuser:
             if self._ground_stamps.get(name) == layer.stamp_ns:
                 continue
             self._ground_stamps[name] = layer.stamp_ns
-            if integrate_ground_layer(self.world, layer, frame.map_T_base):
+            if integrate_ground_layer(self.world, layer, frame.map_T_base, frame.prepared.get(f"ground:{name}")):
                 self._valid["camera"] = True
         tracks = frame.tracks
         if tracks is not None:
@@ -172,12 +173,18 @@ class Fuser:
                 self.last_tracks = tracks
 
     def prepare_frame(self, frame: SensorFrame) -> SensorFrame:
-        """``frame`` with its lidar work that needs no accumulator done (``LogReplay.frames(prepare=...)``).
+        """``frame`` with the work that needs no accumulator done (``LogReplay.frames(prepare=...)``).
 
-        Stateless, so it may run in the replay process; ``update`` gives the same result with or without it.
+        That is the lidar's ground, heights and free space, and new camera layers warped onto the cell lattice.
+        It may run in the replay process; ``update`` gives the same result with or without it.
         """
-        prep = self._lidar.prepare(frame, self.world)
-        return replace(frame, prepared={**frame.prepared, "lidar": prep})
+        prepared: dict[str, Any] = {**frame.prepared, "lidar": self._lidar.prepare(frame, self.world)}
+        res = self.world.grid.resolution_m
+        for name, layer in frame.ground.items():
+            if self._prepared_stamps.get(name) != layer.stamp_ns:  # a repeated layer is skipped by update
+                self._prepared_stamps[name] = layer.stamp_ns
+                prepared[f"ground:{name}"] = prepare_ground_layer(layer, frame.map_T_base, res)
+        return replace(frame, prepared=prepared)
 
     def anchor_m(self, map_T_base: SE3) -> np.ndarray:
         """(2,) map x, y the accumulator follows: the centre of the vehicle grid (ahead of the ego)."""

@@ -88,19 +88,17 @@ class SweepPrep:
     Cells are those of ``window``, a WorldGrid of twice the accumulator's size centred on the sensor's cell, so
     a prep made in the replay process fits whatever window the accumulator has moved to (both lie on the
     global cell lattice): ``rows``/``cols`` (N,) int32 of the kept points, ``h`` (N,) their height above the
-    sweep's ground surface, ``intensity`` (N,) raw, ``dx``/``dy`` (N,) their map-axis offsets from the sensor
-    (metres), which sits at ``sensor_local`` (``window``'s local coordinates, metres).
+    sweep's ground surface, ``intensity`` (N,) raw; ``free_poly_px`` (K, 2) the star polygon of free space
+    (step 4) around the sensor, in ``window``'s pixels.
     """
 
     params: LidarParams
     window: WorldGrid
-    sensor_local: tuple[float, float]
     rows: Int32Array
     cols: Int32Array
     h: Float32Array
     intensity: Float32Array
-    dx: Float32Array
-    dy: Float32Array
+    free_poly_px: FloatArray
 
 
 def prepare_sweep(frame: SensorFrame, p: LidarParams, resolution_m: float, reach_cells: int) -> SweepPrep | None:
@@ -132,8 +130,13 @@ def prepare_sweep(frame: SensorFrame, p: LidarParams, resolution_m: float, reach
     intensity = np.asarray(frame.sweep.intensity, dtype=np.float32)
     if keep.shape[0] < rows.shape[0]:  # most sweeps keep every point: no gather then
         rows, cols, z, dx, dy, intensity = rows[keep], cols[keep], z[keep], dx[keep], dy[keep], intensity[keep]
-    ground = _ground_at_points(p, rows, cols, z, ego_z)
-    return SweepPrep(p, window, (sx, sy), rows, cols, z - ground, intensity, dx, dy)
+    h = z - _ground_at_points(p, rows, cols, z, ego_z)
+    poly = _free_polygon(p, resolution_m, (sx, sy), h, dx, dy, _is_obstacle(p, h))
+    return SweepPrep(p, window, rows, cols, h, intensity, poly)
+
+
+def _is_obstacle(p: LidarParams, h: AnyArray) -> AnyArray:
+    return np.asarray((h > p.obstacle_min_m) & (h < p.obstacle_max_m))
 
 
 def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArray, ego_z: float) -> AnyArray:
@@ -173,14 +176,17 @@ def _ground_at_points(p: LidarParams, rows: AnyArray, cols: AnyArray, z: AnyArra
     return np.asarray(out.ravel()[:n])
 
 
-def _free_polygon(p: LidarParams, resolution_m: float, prep: SweepPrep, is_obst: AnyArray) -> FloatArray:
-    """(K, 2) star polygon of free space around the sensor, in pixels of ``prep.window``.
+def _free_polygon(
+    p: LidarParams, resolution_m: float, sensor_local: tuple[float, float], h: AnyArray, dx: AnyArray,
+    dy: AnyArray, is_obst: AnyArray,
+) -> FloatArray:
+    """(K, 2) star polygon of free space around the sensor at ``sensor_local``, in pixels of its window.
 
     Per azimuth bin: the nearest obstacle less a cell, else the farthest ground or obstacle return.
     """
     k = p.n_azimuth
-    sel = np.flatnonzero((prep.h < p.ground_max_m) | is_obst)
-    dx, dy = prep.dx[sel], prep.dy[sel]
+    sel = np.flatnonzero((h < p.ground_max_m) | is_obst)
+    dx, dy = dx[sel], dy[sel]
     az = np.arctan2(dy, dx)
     b = ((az + np.float32(math.pi)) * np.float32(k / (2 * math.pi))).astype(np.int32) % k
     r = np.sqrt(dx * dx + dy * dy)
@@ -193,7 +199,7 @@ def _free_polygon(p: LidarParams, resolution_m: float, prep: SweepPrep, is_obst:
     # One vertex per bin centre, in pixels (x = col, y = row, centres at integers).
     theta = (np.arange(k) + 0.5) * (2 * math.pi / k) - math.pi
     radius = free_r / resolution_m
-    sx, sy = prep.sensor_local
+    sx, sy = sensor_local
     return np.column_stack([sx / resolution_m - 0.5 + radius * np.cos(theta),
                             sy / resolution_m - 0.5 + radius * np.sin(theta)])
 
@@ -224,8 +230,8 @@ class LidarIntegrator:
             return empty
         off_c, off_r = prep.window.origin_i - g.origin_i, prep.window.origin_j - g.origin_j
         h, intensity = prep.h, prep.intensity
-        is_obst = (h > p.obstacle_min_m) & (h < p.obstacle_max_m)
-        poly = _free_polygon(p, g.resolution_m, prep, is_obst) + np.array([off_c, off_r], np.float64)
+        is_obst = _is_obstacle(p, h)
+        poly = prep.free_poly_px + np.array([off_c, off_r], np.float64)
         rows, cols = prep.rows + np.int32(off_r), prep.cols + np.int32(off_c)
         n = np.uint32(size)
         inside = (cols.view(np.uint32) < n) & (rows.view(np.uint32) < n)  # negatives wrap to huge values

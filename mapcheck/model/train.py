@@ -25,9 +25,10 @@ from safetensors.torch import save_file
 from torch.utils.data import DataLoader
 
 from mapcheck.errors import ConfigError, InputNotFoundError, ModelError
+from mapcheck.grid.spec import GridSpec
 from mapcheck.io import atomic_path, write_text_atomic
 from mapcheck.model.augment import AugmentConfig
-from mapcheck.model.checkpoint import checkpoint_paths, save_checkpoint
+from mapcheck.model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
 from mapcheck.model.dataset import SampleDataset, open_dataset, split_samples
 from mapcheck.model.loss import LossWeights, foreground_probability, joint_loss
 from mapcheck.model.targets import TargetConfig
@@ -69,6 +70,7 @@ class TrainConfig:
     threads: int = 2
     device: str = "cpu"
     workers: int = 0  # DataLoader worker processes (0: load in the training process)
+    init_from: str = ""  # a checkpoint whose weights start the run (fine-tuning); same model, channels and grid
 
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1 or self.threads < 1 or self.workers < 0:
@@ -191,6 +193,20 @@ def _load_resume(path: Path, model: StopLineUNet, opt: torch.optim.Optimizer) ->
     return meta
 
 
+def _init_weights(
+    model: StopLineUNet, path: str, channels: Sequence[str], spec: GridSpec, mcfg: ModelConfig
+) -> None:
+    """Copy a checkpoint's weights into ``model``; refuse one of another model, channel set or grid."""
+    ck = load_checkpoint(path, channels=channels, spec=spec)
+    if ck.cfg != mcfg:
+        raise ModelError(
+            f"init_from checkpoint has another network ({ck.cfg.to_dict()} vs {mcfg.to_dict()})",
+            where=str(ck.path),
+            hint="set [train] model/heads/base_width/depth/norm to the checkpoint's or drop init_from",
+        )
+    model.load_state_dict(ck.model.state_dict(), strict=True)
+
+
 def _batches(order: Sequence[int], batch_size: int) -> list[list[int]]:
     return [list(order[i : i + batch_size]) for i in range(0, len(order), batch_size)]
 
@@ -287,6 +303,9 @@ def train(
     if channels_last:
         model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     init_seg_bias(model, manifest.foreground_fraction(train_idx), weights)
+    if c.init_from:
+        _init_weights(model, c.init_from, channels, spec, mcfg)
+        say(f"starting from the weights of {c.init_from}")
     opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
     rpath = resume_path(out_ckpt)
     state: dict[str, Any] = {"epoch": 0, "history": [], "best_f1": -1.0, "best_epoch": 0}

@@ -138,3 +138,24 @@ def test_bad_schedule_is_a_config_error() -> None:
         TrainConfig(lr_schedule="step")
     with pytest.raises(ConfigError):
         TrainConfig(val_every=0)
+
+
+def test_init_from_starts_from_a_checkpoint_and_refuses_another_network(synthetic_ds: Path, tmp_path: Path) -> None:
+    import torch
+
+    src = tmp_path / "src"
+    train(synthetic_ds, src, tiny_cfg(epochs=1))
+    lines: list[str] = []
+    # zero epochs: the written checkpoint holds exactly the weights it started from
+    train(synthetic_ds, tmp_path / "ft0", tiny_cfg(epochs=0, init_from=str(src)), log=lines.append)
+    assert lines == [f"starting from the weights of {src}"]
+    a, b = load_checkpoint(src).model.state_dict(), load_checkpoint(tmp_path / "ft0").model.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # one epoch of fine-tuning moves them; a fresh start would give other weights
+    train(synthetic_ds, tmp_path / "ft1", tiny_cfg(epochs=1, init_from=str(src)))
+    c = load_checkpoint(tmp_path / "ft1").model.state_dict()
+    assert any(not torch.equal(a[k], c[k]) for k in a)
+    with pytest.raises(ModelError, match="init_from checkpoint has another network"):
+        train(synthetic_ds, tmp_path / "bad", tiny_cfg(epochs=1, model="small", init_from=str(src)))
+    with pytest.raises(ModelError, match="channels do not match"):
+        train(synthetic_ds, tmp_path / "bad2", tiny_cfg(epochs=1, channels=("occupancy",), init_from=str(src)))
