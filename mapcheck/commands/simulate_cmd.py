@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from mapcheck.errors import InputError
+from mapcheck.sim.towns import STYLES
 
 
 @click.group("simulate")
@@ -24,7 +25,7 @@ def _origin(text: str | None) -> tuple[float, float]:
 
 @simulate.command("world")
 @click.option("--seed", type=int, default=None, help="Random seed (required for synthetic towns).")
-@click.option("--style", type=click.Choice(["grid", "irregular", "arterial"]), default="grid", show_default=True)
+@click.option("--style", type=click.Choice(list(STYLES)), default="grid", show_default=True)
 @click.option("--size", "size_m", type=float, default=1000.0, show_default=True, help="Town edge length in metres.")
 @click.option("--origin", default=None, help="Geo origin LAT,LON of the map frame [default: 49.0,8.4].")
 @click.option(

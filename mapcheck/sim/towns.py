@@ -1,9 +1,14 @@
-"""Road-network layouts for synthetic towns: grid, irregular and arterial (map frame, metres, x east, y north).
+"""Road-network layouts for synthetic towns: grid, irregular, arterial and curved (map frame, metres, x east, y north).
 
 A :class:`Network` is a graph of junctions and roads. Roads carry a dense centerline from junction ``a`` to
 junction ``b`` and their cross-section (lanes per direction, lane width, median, left-turn pockets, parking).
 Junctions on the world's edge are dead ends (``boundary``); interior junctions of degree >= 3 are intersections.
 Everything is drawn from one seeded generator, so a seed gives the same town.
+
+Styles: ``grid`` (right angles), ``arterial`` (a grid with multi-lane arterials, medians and turn pockets),
+``irregular`` (a sheared lattice with jittered junctions, some bowed roads and T-junctions) and ``curved``
+(an unsheared lattice whose every interior road bows, so roads meet at 60-120 degrees and each approach, and its
+stop line, is turned against the crossing road; four-way crossings kept).
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import numpy as np
 from mapcheck.errors import InputError
 from mapcheck.typing import FloatArray
 
-STYLES = ("grid", "irregular", "arterial")
+STYLES = ("grid", "irregular", "arterial", "curved")
 LANE_W_M = 3.25
 
 
@@ -147,7 +152,9 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     if not 120.0 <= size_m <= 5000.0:
         raise InputError(f"world size {size_m} m out of range", hint="use --size between 120 and 5000 m")
     rng = np.random.default_rng([seed, STYLES.index(style)])
-    lo, hi = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0)}[style]
+    lo, hi = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0), "curved": (95.0, 140.0)}[
+        style
+    ]
     if size_m < 400:
         lo, hi = 0.75 * lo, 0.8 * hi
     xs = _lattice_lines(rng, size_m, lo, hi)
@@ -198,6 +205,8 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
                 bow = 0.0
                 if style == "irregular" and inside[i, j] and inside[i2, j2] and rng.random() < 0.5:
                     bow = float(rng.uniform(-0.1, 0.1)) * float(np.hypot(*(q - p)))
+                elif style == "curved" and inside[i, j] and inside[i2, j2]:
+                    bow = float(rng.uniform(0.04, 0.09) * rng.choice([-1.0, 1.0])) * float(np.hypot(*(q - p)))
                 road = Road(len(net.roads) + 1, a, b, _bezier(p, q, bow))
                 horizontal = dj == 0
                 if horizontal and j in arterial_rows:
@@ -216,6 +225,8 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
                 net.roads.append(road)
     if style == "irregular":
         _make_irregular(net, rng)
+    if style == "curved":
+        _straighten_sharp(net)
     for r in net.roads:
         if r.median_m > 0:
             r.pocket_fwd = not net.junctions[r.b].boundary and net.degree(r.b) >= 4
@@ -232,11 +243,7 @@ def _make_irregular(net: Network, rng: np.random.Generator) -> None:
             continue
         if net.degree(road.a) >= 4 and net.degree(road.b) >= 4 and _connected(net, skip=road):
             net.roads.remove(road)
-    for jid in net.intersections():
-        if min_arm_gap_deg(net, jid) < 60.0:
-            for _, r in _arm_angles(net, jid):
-                pa, pb = net.junctions[r.a].xy_m, net.junctions[r.b].xy_m
-                r.centerline_m = _bezier(pa, pb, 0.0)
+    _straighten_sharp(net)
     for jid in net.intersections():
         if min_arm_gap_deg(net, jid) < 60.0:
             arms = _arm_angles(net, jid)
@@ -251,6 +258,15 @@ def _make_irregular(net: Network, rng: np.random.Generator) -> None:
     for jid in list(net.junctions):
         if jid not in used:
             del net.junctions[jid]
+
+
+def _straighten_sharp(net: Network) -> None:
+    """Straighten every road at a junction where neighbouring roads meet under 60 degrees."""
+    for jid in net.intersections():
+        if min_arm_gap_deg(net, jid) < 60.0:
+            for _, r in _arm_angles(net, jid):
+                pa, pb = net.junctions[r.a].xy_m, net.junctions[r.b].xy_m
+                r.centerline_m = _bezier(pa, pb, 0.0)
 
 
 def assign_control(net: Network, rng: np.random.Generator) -> None:

@@ -92,7 +92,7 @@ class World:
     """
 
     seed: int
-    style: str  # grid | irregular | arterial | from-map
+    style: str  # grid | irregular | arterial | curved | from-map
     origin_lat: float
     origin_lon: float
     bounds_m: tuple[float, float, float, float]

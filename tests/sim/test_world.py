@@ -294,3 +294,17 @@ def test_reader_orients_lanelets_like_lanelet2(town: tuple[str, Path]) -> None:
         travel = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
         assert np.cos(sl.heading_rad - np.arctan2(travel[1], travel[0])) > 0.99, s.id
         assert set(sl.lanelet_ids) == set(s.lanelet_ids), s.id
+
+
+def test_curved_towns_bow_every_road_and_keep_four_way_crossings() -> None:
+    net = build_network(41, "curved", 400.0)
+    inner = [r for r in net.roads if not (net.junctions[r.a].boundary or net.junctions[r.b].boundary)]
+    chord = [np.hypot(*(r.centerline_m[-1] - r.centerline_m[0])) for r in inner]
+    bow = []
+    for r, c in zip(inner, chord, strict=True):  # largest distance of the centerline from its chord
+        d, u = r.centerline_m - r.centerline_m[0], (r.centerline_m[-1] - r.centerline_m[0]) / c
+        bow.append(np.max(np.abs(d[:, 0] * u[1] - d[:, 1] * u[0])))
+    assert np.mean(np.array(bow) > 0.02 * np.array(chord)) > 0.5  # most interior roads curve
+    gaps = [min_arm_gap_deg(net, j) for j in net.intersections()]
+    assert min(gaps) >= 59.0 and any(g < 80.0 for g in gaps)  # oblique, never sharper than 60 degrees
+    assert all(net.degree(j) == 4 for j in net.intersections())  # unlike irregular: no roads dropped
