@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/miss_analysis.py dump OUT_DIR [--model CKPT] LOG=MAP [LOG=MAP ...]
     .venv/bin/python tools/miss_analysis.py report OUT_DIR --range 40 50 [--list]
-    .venv/bin/python tools/miss_analysis.py score OUT_DIR [--model CKPT] --min-length 1.0 1.3
+    .venv/bin/python tools/miss_analysis.py score OUT_DIR [--model CKPT] --min-length 1.0 1.3 [--hysteresis 0.5 0.7]
 
 ``dump`` runs the pipeline as ``mapcheck evaluate`` does (one frame per second) and stores, per log, the
 probability map, the intensity and markings channels, the ground-truth and the predicted segments (ego frame).
@@ -12,7 +12,9 @@ how many had no probability above 0.5 on their cells (not detected), how many we
 and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated.
 ``score`` re-extracts the segments from the stored probabilities with the checkpoint's threshold and each
 ``--min-length`` (the rest as `validate`'s defaults) and prints F1 per bin: the extraction step, without the
-network. Used for the #5 analysis in docs/results.md.
+network. ``--hysteresis LOW ...`` also scores hysteresis extraction: components of ``prob >= LOW`` that hold at
+least 3 cells above the checkpoint's threshold, fitted on all their cells (longer support for the line's
+angle). Used for the #5 analysis in docs/results.md.
 """
 
 from __future__ import annotations
@@ -121,7 +123,16 @@ def report(out: Path, lo: float, hi: float, listing: bool) -> None:
             print("unmatched", f)
 
 
-def score(out: Path, model: str | None, min_lengths: list[float]) -> None:
+def _hysteresis_mask(prob: np.ndarray, thr: float | np.ndarray, low: float) -> np.ndarray:
+    import cv2
+
+    n, lab = cv2.connectedComponents((prob >= low).astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    strong = np.bincount(lab[prob >= thr], minlength=n) >= 3
+    strong[0] = False
+    return np.asarray(strong[lab])
+
+
+def score(out: Path, model: str | None, min_lengths: list[float], lows: list[float]) -> None:
     from mapcheck.evaluate import RangeBinnedMetrics
     from mapcheck.lines import mask_to_segments
     from mapcheck.model.infer import Predictor
@@ -133,15 +144,21 @@ def score(out: Path, model: str | None, min_lengths: list[float]) -> None:
     thr = model_threshold(pred, cfg)
     merge = [float(cfg.get("lines", k)) for k in ("merge_dist_m", "merge_angle_deg", "merge_max_gap_m")]
     data = [np.load(fn, allow_pickle=True) for fn in sorted(out.glob("*.npz"))]  # our own dump
-    for ml in min_lengths:
+    runs = [(ml, None) for ml in min_lengths] + [(min_lengths[0], low) for low in lows]
+    for ml, low in runs:
         m = RangeBinnedMetrics()
         for d in data:
             for k in range(d["prob"].shape[0]):
                 gt = [Segment(a[0], a[1], frame="ego") for a in d["gt"][k]]
-                segs = mask_to_segments(d["prob"][k].astype(np.float32), spec, thr, 3, ml, *merge)
+                prob = d["prob"][k].astype(np.float32)
+                if low is None:
+                    segs = mask_to_segments(prob, spec, thr, 3, ml, *merge)
+                else:
+                    segs = mask_to_segments(_hysteresis_mask(prob, thr, low), spec, 0.5, 3, ml, *merge)
                 m.add_frame(gt, segs, 8.0, 0.0, EVAL_MAX_DIST_M)
         f1 = [b["f1"] or 0.0 for b in m.to_json()["bins"]]
-        print(f"min_length {ml:g} m: F1 {' / '.join(f'{x * 100:.1f}' for x in f1)}; mean {np.mean(f1):.3f}")
+        label = f"min_length {ml:g} m" + ("" if low is None else f", hysteresis from {low:g}")
+        print(f"{label}: F1 {' / '.join(f'{x * 100:.1f}' for x in f1)}; mean {np.mean(f1):.3f}")
 
 
 def main() -> None:
@@ -159,11 +176,12 @@ def main() -> None:
     c.add_argument("out", type=Path)
     c.add_argument("--model", default=None)
     c.add_argument("--min-length", nargs="+", type=float, default=[1.0])
+    c.add_argument("--hysteresis", nargs="*", type=float, default=[])
     args = ap.parse_args()
     if args.cmd == "dump":
         dump(args.out, args.model, args.pairs)
     elif args.cmd == "score":
-        score(args.out, args.model, args.min_length)
+        score(args.out, args.model, args.min_length, args.hysteresis)
     else:
         report(args.out, args.range[0], args.range[1], args.list)
 
