@@ -1,7 +1,7 @@
 """Fusion time per sweep (one core) for synthetic 32-beam and 128-beam sweeps, and replay + fusion real-time factor.
 
     .venv/bin/python benchmarks/bench_fusion.py [--sweeps 40] [--replay-seconds 10] [--no-replay] [--log LOG]
-        [--repeat N] [--logs-only]
+        [--repeat N] [--logs-only] [--keep-synthetic PATH]
 
 Single-threaded: OMP/OpenBLAS/MKL threads and OpenCV threads are set to 1 before anything is imported.
 The scene is a street canyon (buildings both sides, parked cars, paint) with three moving cars; the ego drives
@@ -136,12 +136,15 @@ def replay_and_fuse(log: Path, label: str, prefetch: bool = True, prepare: bool 
     return log_s / wall
 
 
-def bench_replay(seconds: float) -> None:
+def bench_replay(seconds: float, keep: Path | None = None) -> None:
+    """Write the synthetic 32-beam log (to ``keep`` when given, else a temporary file) and replay+fuse it."""
     from mapcheck.logs.writer import LogWriter
 
     fr = frames(int(seconds * 10), 32, 1024)
     with tempfile.TemporaryDirectory() as d:
-        log = Path(d) / "bench.mcap"
+        log = keep if keep is not None else Path(d) / "bench.mcap"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        log.unlink(missing_ok=True)
         with LogWriter(log, "mcap") as w:
             w.write_static_tf(0, "base_link", "lidar", fr[0].base_T_sensor)
             for x in fr:
@@ -161,13 +164,14 @@ def main() -> None:
     ap.add_argument("--log", action="append", default=[], help="also replay+fuse this log (e.g. a simulated drive)")
     ap.add_argument("--repeat", type=int, default=1, help="replay+fuse each --log this often, 3 ways interleaved")
     ap.add_argument("--logs-only", action="store_true", help="only the --log runs (no synthetic figures)")
+    ap.add_argument("--keep-synthetic", type=Path, help="write the synthetic log here (to rerun it with --log)")
     a = ap.parse_args()
     for beams, n_az in () if a.logs_only else ((32, 1024), (128, 1800)):
         fr = frames(a.sweeps, beams, n_az)
         bench(f"{beams}-beam x {n_az} (log tracks)", fr)
         bench(f"{beams}-beam x {n_az} (derived tracks)", without_tracks(fr))
     if not (a.no_replay or a.logs_only):
-        bench_replay(a.replay_seconds)
+        bench_replay(a.replay_seconds, a.keep_synthetic)
     for p in a.log:
         factors: dict[str, list[float]] = {m: [] for m in MODES}
         for _ in range(a.repeat):
