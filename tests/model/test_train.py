@@ -97,6 +97,13 @@ def test_cli_train(synthetic_ds: Path, tmp_path: Path, capsys: pytest.CaptureFix
     assert rc == 2 and "choose one of: tiny" in capsys.readouterr().err
     rc = main(["train", str(tmp_path / "nope"), "--out", str(out)])
     assert rc == 2 and "mapcheck dataset" in capsys.readouterr().err
+    # --init: fine-tune from the checkpoint just written; one of another network is refused in one line
+    args = ["train", str(synthetic_ds), "--epochs", "1", "--config", str(cfg), "--init", str(out)]
+    rc = main([*args, "--out", str(tmp_path / "ft"), "--model", "tiny"])
+    assert rc == 0 and f"starting from the weights of {out}" in capsys.readouterr().out
+    rc = main([*args, "--out", str(tmp_path / "ft2"), "--model", "small"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "init_from checkpoint has another network" in err and "Traceback" not in err
 
 
 def test_worker_loading_gives_the_same_run(synthetic_ds: Path, tmp_path: Path) -> None:
