@@ -2,7 +2,8 @@
 # The recipe that trains the packaged default checkpoint, on CPU, reproducibly (docs/model.md).
 #   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train tune evaluate (default: all)
 # Training towns: grid and arterial styles (validation: grid:13, arterial:23, see train_default.toml);
-# evaluation towns: irregular (a style never trained on). tune picks the threshold on the validation towns.
+# evaluation towns: irregular (a style never trained on). tune picks the threshold on the validation towns plus
+# curved:53, a town of a style that is neither trained on nor tested (VAL_TOWNS; session 5).
 set -euo pipefail
 WORK=${1:?usage: tools/train_default.sh WORK_DIR [stage...]}
 shift || true
@@ -12,7 +13,7 @@ SIZE=${SIZE:-400}
 DUR=${DUR:-60}
 EPOCHS=${EPOCHS:-16}
 TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25"}
-VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23"}
+VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23 curved:53"}
 EVAL_TOWNS=${EVAL_TOWNS:-"irregular:31 irregular:32 irregular:33 irregular:34 irregular:35 irregular:36"}
 DRIVES=${DRIVES:-3}
 mkdir -p "$WORK"
@@ -30,7 +31,7 @@ sim_town() {  # style:seed drives
 for stage in $STAGES; do
   case $stage in
     sim)
-      for t in $TRAIN_TOWNS; do sim_town "$t" "$DRIVES"; done
+      for t in $TRAIN_TOWNS $VAL_TOWNS; do sim_town "$t" "$DRIVES"; done  # existing drives are kept
       for t in $EVAL_TOWNS; do sim_town "$t" 2; done
       ;;
     dataset)
