@@ -224,7 +224,7 @@ class LidarIntegrator:
         p, g = self.p, world.grid
         size = g.size
         empty = SweepResult(np.zeros(0, np.int64), 0, 0, 0)
-        if prep is None or prep.params != p or prep.window.size != 2 * size:
+        if prep is None or (prep.params, prep.window.resolution_m, prep.window.size) != (p, g.resolution_m, 2 * size):
             prep = self.prepare(frame, world)
         if prep is None:
             return empty
