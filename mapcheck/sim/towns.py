@@ -22,6 +22,7 @@ from mapcheck.errors import InputError
 from mapcheck.typing import FloatArray
 
 STYLES = ("grid", "irregular", "arterial", "curved")
+BLOCK_EDGE_M = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0), "curved": (95.0, 140.0)}
 LANE_W_M = 3.25
 
 
@@ -152,9 +153,7 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     if not 120.0 <= size_m <= 5000.0:
         raise InputError(f"world size {size_m} m out of range", hint="use --size between 120 and 5000 m")
     rng = np.random.default_rng([seed, STYLES.index(style)])
-    lo, hi = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0), "curved": (95.0, 140.0)}[
-        style
-    ]
+    lo, hi = BLOCK_EDGE_M[style]
     if size_m < 400:
         lo, hi = 0.75 * lo, 0.8 * hi
     xs = _lattice_lines(rng, size_m, lo, hi)
