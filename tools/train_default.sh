@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The recipe that trains the packaged default checkpoint, on CPU, reproducibly (docs/model.md).
 #   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train tune evaluate (default: all)
-# Training towns: grid and arterial styles (validation: grid:13, arterial:23, see train_default.toml);
-# evaluation towns: irregular (a style never trained on). tune picks the threshold on the validation towns plus
-# curved:53, a town of a style that is neither trained on nor tested (VAL_TOWNS; session 5).
+# Training towns: grid, arterial and (session 6) curved styles; validation: grid:13, arterial:23, curved:53 (held
+# out of training by train_default.toml's val_groups; tune picks the thresholds on them, VAL_TOWNS); evaluation
+# towns: irregular (a style never trained on).
 set -euo pipefail
 WORK=${1:?usage: tools/train_default.sh WORK_DIR [stage...]}
 shift || true
@@ -12,7 +12,7 @@ MC=${MAPCHECK:-.venv/bin/mapcheck}
 SIZE=${SIZE:-400}
 DUR=${DUR:-60}
 EPOCHS=${EPOCHS:-16}
-TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25"}
+TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25 curved:51 curved:52 curved:53 curved:54 curved:55"}
 VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23 curved:53"}
 EVAL_TOWNS=${EVAL_TOWNS:-"irregular:31 irregular:32 irregular:33 irregular:34 irregular:35 irregular:36"}
 DRIVES=${DRIVES:-3}
