@@ -12,8 +12,10 @@ how many had no probability above 0.5 on their cells (not detected), how many we
 and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated.
 ``score`` re-extracts the segments from the stored probabilities with the checkpoint's threshold and each
 ``--min-length`` (the rest as `validate`'s defaults) and prints F1 per bin: the extraction step, without the
-network. ``--hysteresis LOW ...`` also scores hysteresis extraction: components of ``prob >= LOW`` that hold at
-least 3 cells above the checkpoint's threshold, fitted on all their cells (longer support for the line's
+network. ``--average-with DIR2`` scores the mean of two models' probabilities (a two-model ensemble; DIR2 a dump
+of the same logs), ``--thresholds T ...`` global thresholds instead of the checkpoint's.
+``--hysteresis LOW ...`` also scores hysteresis extraction: components of ``prob >= LOW`` that hold at least 3
+cells above the checkpoint's threshold, fitted on all their cells (longer support for the line's
 angle). Used for the #5 analysis in docs/results.md.
 """
 
@@ -132,9 +134,14 @@ def _hysteresis_mask(prob: np.ndarray, thr: float | np.ndarray, low: float) -> n
     return np.asarray(strong[lab])
 
 
-def score(out: Path, model: str | None, min_lengths: list[float], lows: list[float]) -> None:
-    from mapcheck.evaluate import RangeBinnedMetrics
-    from mapcheck.lines import mask_to_segments
+def score(
+    out: Path,
+    model: str | None,
+    min_lengths: list[float],
+    lows: list[float],
+    average_with: Path | None = None,
+    thresholds: list[float] | None = None,
+) -> None:
     from mapcheck.model.infer import Predictor
     from mapcheck.pipeline import model_threshold
 
@@ -143,8 +150,31 @@ def score(out: Path, model: str | None, min_lengths: list[float], lows: list[flo
     spec = GridSpec.from_dict(json.loads((out / "spec.json").read_text()))
     thr = model_threshold(pred, cfg)
     merge = [float(cfg.get("lines", k)) for k in ("merge_dist_m", "merge_angle_deg", "merge_max_gap_m")]
-    data = [np.load(fn, allow_pickle=True) for fn in sorted(out.glob("*.npz"))]  # our own dump
+    data = [dict(np.load(fn, allow_pickle=True)) for fn in sorted(out.glob("*.npz"))]  # our own dump
+    if average_with is not None:  # the mean probability of two models: an ensemble, scored offline
+        for d, fn in zip(data, sorted(out.glob("*.npz")), strict=True):
+            other = np.load(average_with / fn.name, allow_pickle=True)["prob"]
+            if other.shape != d["prob"].shape:
+                raise SystemExit(f"{fn.name}: {other.shape} frames in {average_with}, {d['prob'].shape} in {out}")
+            d["prob"] = ((d["prob"].astype(np.float32) + other.astype(np.float32)) / 2).astype(np.float16)
     runs = [(ml, None) for ml in min_lengths] + [(min_lengths[0], low) for low in lows]
+    for t_fixed in thresholds or [None]:
+        if t_fixed is not None:
+            thr = t_fixed
+            print(f"threshold {t_fixed:g}:")
+        _score_runs(data, spec, thr, runs, merge)
+
+
+def _score_runs(
+    data: list[dict[str, np.ndarray]],
+    spec: GridSpec,
+    thr: float | np.ndarray,
+    runs: list[tuple[float, float | None]],
+    merge: list[float],
+) -> None:
+    from mapcheck.evaluate import RangeBinnedMetrics
+    from mapcheck.lines import mask_to_segments
+
     for ml, low in runs:
         m = RangeBinnedMetrics()
         for d in data:
@@ -177,11 +207,13 @@ def main() -> None:
     c.add_argument("--model", default=None)
     c.add_argument("--min-length", nargs="+", type=float, default=[1.0])
     c.add_argument("--hysteresis", nargs="*", type=float, default=[])
+    c.add_argument("--average-with", type=Path, help="another model's dump of the same logs: score the mean")
+    c.add_argument("--thresholds", nargs="+", type=float, help="global thresholds instead of the checkpoint's")
     args = ap.parse_args()
     if args.cmd == "dump":
         dump(args.out, args.model, args.pairs)
     elif args.cmd == "score":
-        score(args.out, args.model, args.min_length, args.hysteresis)
+        score(args.out, args.model, args.min_length, args.hysteresis, args.average_with, args.thresholds)
     else:
         report(args.out, args.range[0], args.range[1], args.list)
 
