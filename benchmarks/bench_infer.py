@@ -32,7 +32,8 @@ except ImportError:  # fusion not installed yet: ten generic channels
     CHANNELS = tuple(f"ch{i}" for i in range(10))
 
 
-def _time(fn, runs: int, warmup: int = 3) -> list[float]:  # type: ignore[no-untyped-def]
+def times_ms(fn, runs: int, warmup: int = 3) -> list[float]:  # type: ignore[no-untyped-def]
+    """Wall milliseconds of ``runs`` calls of ``fn`` after ``warmup`` untimed ones."""
     for _ in range(warmup):
         fn()
     out = []
@@ -50,13 +51,13 @@ def bench_inference(name: str, spec: GridSpec, threads: int, runs: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         save_checkpoint(Path(tmp) / "m", model, channels=CHANNELS, spec=spec)
         pred = Predictor(Path(tmp) / "m", threads=threads, batch_size=8)
-        fast = _time(lambda: pred.predict(grid), runs)
+        fast = times_ms(lambda: pred.predict(grid), runs)
         batch = np.repeat(grid, 8, axis=0)
-        per_frame_b8 = [t / 8 for t in _time(lambda: pred.predict(batch), max(3, runs // 8))]
+        per_frame_b8 = [t / 8 for t in times_ms(lambda: pred.predict(batch), max(3, runs // 8))]
         plain = Predictor(Path(tmp) / "m", threads=threads, fold_bn=False)
         plain.channels_last = False
         plain.model = plain.model.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
-        slow = _time(lambda: plain.predict(grid), max(5, runs // 3))
+        slow = times_ms(lambda: plain.predict(grid), max(5, runs // 3))
         diff = float(np.abs(pred.predict(grid) - plain.predict(grid)).max())
         torch.set_num_threads(1)  # CPU time of one thread: robust to other processes sharing the cores
         c0 = time.process_time()
@@ -91,7 +92,7 @@ def bench_train_step(name: str, hw: tuple[int, int], threads: int, runs: int, ba
         loss.backward()
         opt.step()
 
-    ts = _time(step, runs, warmup=2)
+    ts = times_ms(step, runs, warmup=2)
     med = statistics.median(ts) / 1000
     best = min(ts) / 1000
     steps_2h = int(7200 * 0.85 / med)  # 15 % left for data loading and validation

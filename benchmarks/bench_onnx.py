@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from bench_infer import times_ms  # benchmarks/ is on sys.path when this script runs
 
 from mapcheck.model.infer import Predictor
 from mapcheck.model.loss import foreground_probability
@@ -79,17 +80,6 @@ def ort_session(blob: bytes, threads: int, spinning: bool) -> Callable[[np.ndarr
         return np.asarray(sess.run(None, {"grid": g})[0]).reshape(g.shape[0], g.shape[2], g.shape[3])
 
     return run
-
-
-def _times_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t) * 1000)
-    return out
 
 
 def _cpu_ms(fn: Callable[[], object], runs: int = 5) -> float:
@@ -162,7 +152,7 @@ def main() -> None:
             n = max(5, args.runs // b)
             cells = []
             for name, fn in runners.items():
-                ts = [t / b for t in _times_ms(lambda fn=fn, g=g: fn(g), n)]
+                ts = [t / b for t in times_ms(lambda fn=fn, g=g: fn(g), n)]
                 cells.append(f"{name} {min(ts):5.1f} / {statistics.median(ts):5.1f}")
             print(f"round {r} batch {b} (min / median ms per frame): " + "  ".join(cells), flush=True)
 

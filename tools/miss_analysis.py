@@ -150,9 +150,10 @@ def score(
     spec = GridSpec.from_dict(json.loads((out / "spec.json").read_text()))
     thr = model_threshold(pred, cfg)
     merge = [float(cfg.get("lines", k)) for k in ("merge_dist_m", "merge_angle_deg", "merge_max_gap_m")]
-    data = [dict(np.load(fn, allow_pickle=True)) for fn in sorted(out.glob("*.npz"))]  # our own dump
+    files = sorted(out.glob("*.npz"))
+    data = [dict(np.load(fn, allow_pickle=True)) for fn in files]  # our own dump
     if average_with is not None:  # the mean probability of two models: an ensemble, scored offline
-        for d, fn in zip(data, sorted(out.glob("*.npz")), strict=True):
+        for d, fn in zip(data, files, strict=True):
             other = np.load(average_with / fn.name, allow_pickle=True)["prob"]
             if other.shape != d["prob"].shape:
                 raise SystemExit(f"{fn.name}: {other.shape} frames in {average_with}, {d['prob'].shape} in {out}")
