@@ -1,4 +1,4 @@
-"""Road-network layouts for synthetic towns: grid, irregular, arterial and curved (map frame, metres, x east, y north).
+"""Road-network layouts for synthetic towns of five styles (map frame, metres, x east, y north).
 
 A :class:`Network` is a graph of junctions and roads. Roads carry a dense centerline from junction ``a`` to
 junction ``b`` and their cross-section (lanes per direction, lane width, median, left-turn pockets, parking).
@@ -6,9 +6,10 @@ Junctions on the world's edge are dead ends (``boundary``); interior junctions o
 Everything is drawn from one seeded generator, so a seed gives the same town.
 
 Styles: ``grid`` (right angles), ``arterial`` (a grid with multi-lane arterials, medians and turn pockets),
-``irregular`` (a sheared lattice with jittered junctions, some bowed roads and T-junctions) and ``curved``
+``irregular`` (a sheared lattice with jittered junctions, some bowed roads and T-junctions), ``curved``
 (an unsheared lattice whose every interior road bows, so roads meet at 60-120 degrees and each approach, and its
-stop line, is turned against the crossing road; four-way crossings kept).
+stop line, is turned against the crossing road; four-way crossings kept) and ``suburban`` (an unsheared, unjittered
+lattice of straight roads with about a third of the interior roads dropped, so most junctions are T-junctions).
 """
 
 from __future__ import annotations
@@ -21,8 +22,14 @@ import numpy as np
 from mapcheck.errors import InputError
 from mapcheck.typing import FloatArray
 
-STYLES = ("grid", "irregular", "arterial", "curved")
-BLOCK_EDGE_M = {"grid": (90.0, 130.0), "irregular": (85.0, 135.0), "arterial": (100.0, 150.0), "curved": (95.0, 140.0)}
+STYLES = ("grid", "irregular", "arterial", "curved", "suburban")  # append only: the index seeds the generator
+BLOCK_EDGE_M = {
+    "grid": (90.0, 130.0),
+    "irregular": (85.0, 135.0),
+    "arterial": (100.0, 150.0),
+    "curved": (95.0, 140.0),
+    "suburban": (70.0, 110.0),
+}
 LANE_W_M = 3.25
 
 
@@ -226,6 +233,9 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
         _make_irregular(net, rng)
     if style == "curved":
         _straighten_sharp(net)
+    if style == "suburban":
+        _drop_roads(net, rng, 0.35)
+        _renumber(net)
     for r in net.roads:
         if r.median_m > 0:
             r.pocket_fwd = not net.junctions[r.b].boundary and net.degree(r.b) >= 4
@@ -234,14 +244,32 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     return net
 
 
-def _make_irregular(net: Network, rng: np.random.Generator) -> None:
-    """Drop roads to make T-junctions and straighten bows where neighbouring roads meet under 60 degrees."""
+def _drop_roads(net: Network, rng: np.random.Generator, p_drop: float) -> None:
+    """Remove interior roads with probability ``p_drop`` where both ends keep >= 3 arms and the town stays connected.
+
+    Each removal turns its two four-way crossings into T-junctions. Ids stay as they are (``_renumber`` after).
+    """
     for road in list(net.roads):
         ja, jb = net.junctions[road.a], net.junctions[road.b]
-        if ja.boundary or jb.boundary or rng.random() > 0.22:
+        if ja.boundary or jb.boundary or rng.random() > p_drop:
             continue
         if net.degree(road.a) >= 4 and net.degree(road.b) >= 4 and _connected(net, skip=road):
             net.roads.remove(road)
+
+
+def _renumber(net: Network) -> None:
+    """Road ids 1..n in list order; junctions no road uses are deleted."""
+    for i, r in enumerate(net.roads):
+        r.id = i + 1
+    used = {r.a for r in net.roads} | {r.b for r in net.roads}
+    for jid in list(net.junctions):
+        if jid not in used:
+            del net.junctions[jid]
+
+
+def _make_irregular(net: Network, rng: np.random.Generator) -> None:
+    """Drop roads to make T-junctions and straighten bows where neighbouring roads meet under 60 degrees."""
+    _drop_roads(net, rng, 0.22)
     _straighten_sharp(net)
     for jid in net.intersections():
         if min_arm_gap_deg(net, jid) < 60.0:
@@ -251,12 +279,7 @@ def _make_irregular(net: Network, rng: np.random.Generator) -> None:
                     net.roads.remove(r)
                     if min_arm_gap_deg(net, jid) >= 60.0:
                         break
-    for i, r in enumerate(net.roads):
-        r.id = i + 1
-    used = {r.a for r in net.roads} | {r.b for r in net.roads}
-    for jid in list(net.junctions):
-        if jid not in used:
-            del net.junctions[jid]
+    _renumber(net)
 
 
 def _straighten_sharp(net: Network) -> None:

@@ -174,7 +174,7 @@ def test_controls_crosswalks_and_faint_lines(town: tuple[str, Path]) -> None:
         c = paths[s.crosswalk_lanelet_id]
         dist = LineString(s.xy_m).distance(LineString(c.xy_m))
         assert 0.9 < dist < 4.0, (style, dist)
-    if style == "irregular":
+    if style in ("irregular", "suburban"):
         assert any(i["degree"] == 3 for i in world.intersections)
     if style == "arterial":
         hd = load_map(d / "map.osm")
@@ -308,3 +308,16 @@ def test_curved_towns_bow_every_road_and_keep_four_way_crossings() -> None:
     gaps = [min_arm_gap_deg(net, j) for j in net.intersections()]
     assert min(gaps) >= 59.0 and any(g < 80.0 for g in gaps)  # oblique, never sharper than 60 degrees
     assert all(net.degree(j) == 4 for j in net.intersections())  # unlike irregular: no roads dropped
+
+
+def test_suburban_towns_have_t_junctions_on_a_straight_right_angled_lattice() -> None:
+    net = build_network(61, "suburban", 400.0)
+    degrees = [net.degree(j) for j in net.intersections()]
+    assert degrees.count(3) >= 4 and degrees.count(4) >= 2  # roads dropped: T-junctions beside crossings
+    inner = [j for j, jn in net.junctions.items() if not jn.boundary]
+    assert min(net.degree(j) for j in inner) >= 3  # a drop never leaves a bend or a dead end inside the town
+    for r in net.roads:  # straight roads along the lattice axes: neither sheared, jittered nor bowed
+        d = r.centerline_m[-1] - r.centerline_m[0]
+        assert min(abs(d[0]), abs(d[1])) < 1e-6 * np.hypot(*d)
+        assert np.allclose(r.centerline_m, np.linspace(r.centerline_m[0], r.centerline_m[-1], len(r.centerline_m)))
+    assert [net.degree(j) for j in build_network(61, "suburban", 400.0).intersections()] == degrees  # seeded
