@@ -9,7 +9,8 @@ probability map, the intensity and markings channels, the ground-truth and the p
 ``report`` associates them with Algorithm 1 (8 degrees, 2 m) and counts, for the ground-truth lines of the bin
 that were missed: how many had a prediction within 3 m that failed only on angle (found but fitted rotated),
 how many had no probability above 0.5 on their cells (not detected), how many were barely seen by the lidar;
-and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated.
+and for the unmatched predictions of the bin: how many lay on a line (within 3 m) but rotated; for dumps of simulated
+towns (world.json beside the map), the views and misses per junction arm count (3 = T-junction).
 ``score`` re-extracts the segments from the stored probabilities with the checkpoint's threshold and each
 ``--min-length`` (the rest as `validate`'s defaults) and prints F1 per bin: the extraction step, without the
 network. ``--average-with DIR2`` scores the mean of two models' probabilities (a two-model ensemble; DIR2 a dump
@@ -48,16 +49,19 @@ def dump(out: Path, model: str | None, pairs: list[str]) -> None:
     for pair in pairs:
         log, map_path = pair.split("=", 1)
         hd = load_map(map_path)
-        probs, gts, segs, chans = [], [], [], []
+        probs, gts, segs, chans, poses = [], [], [], [], []
         for g, prob, ss in iter_predictions(LogInput((Path(log),)), pred, Config.default(), ReplayStats()):
-            gt = gt_segments_ego(hd, g.map_T_ego.to_se2(), pred.spec)
+            se2 = g.map_T_ego.to_se2()
+            poses.append((se2.x_m, se2.y_m, se2.yaw_rad))
+            gt = gt_segments_ego(hd, se2, pred.spec)
             probs.append(prob.astype(np.float16))
             gts.append(np.array([s.as_array() for s in gt]).reshape(-1, 2, 2))
             segs.append(np.array([s.as_array() for s in ss]).reshape(-1, 2, 2))
             chans.append(np.stack([g.channel("intensity"), g.channel("markings")]).astype(np.float16))
         name = f"{Path(log).parent.name.replace(':', '_')}_{Path(log).stem}"
         np.savez_compressed(out / f"{name}.npz", prob=np.stack(probs), ch=np.stack(chans),
-                            gt=np.array(gts, dtype=object), seg=np.array(segs, dtype=object))
+                            gt=np.array(gts, dtype=object), seg=np.array(segs, dtype=object),
+                            pose=np.array(poses), map_path=str(Path(map_path).resolve()))
         print(name, len(probs), "frames", flush=True)
 
 
@@ -74,11 +78,36 @@ def _nearest(s: Segment, others: list[Segment]) -> tuple[float, float] | None:
     return d[k], _angle_deg(s, others[k])
 
 
+def _junction_arms(d: dict[str, np.ndarray] | np.lib.npyio.NpzFile) -> tuple[np.ndarray, np.ndarray] | None:
+    """Midpoints (map frame) and arm counts of the simulated town's stop lines, from world.json beside the map."""
+    if "map_path" not in d:
+        return None
+    world = Path(str(d["map_path"])).parent / "world.json"
+    if not world.is_file():
+        return None
+    w = json.loads(world.read_text())
+    degree = {i["id"]: i["degree"] for i in w["intersections"]}
+    mids = np.array([np.mean(s["xy_m"], axis=0) for s in w["stop_lines"]]).reshape(-1, 2)
+    return mids, np.array([degree.get(s["intersection_id"], 0) for s in w["stop_lines"]])
+
+
+def _arms_of(gt: list[Segment], pose: np.ndarray, arms: tuple[np.ndarray, np.ndarray]) -> list[int]:
+    """Arm count of the junction of each ego-frame ground-truth line (its nearest world stop line's)."""
+    from mapcheck.geo import SE2
+
+    map_T_ego = SE2(float(pose[0]), float(pose[1]), float(pose[2]))
+    mids = map_T_ego.apply(np.array([s.midpoint for s in gt]).reshape(-1, 2))
+    near = np.argmin(np.hypot(*(mids[:, None, :] - arms[0][None, :, :]).transpose(2, 0, 1)), axis=1)
+    return [int(arms[1][j]) for j in near]
+
+
 def report(out: Path, lo: float, hi: float, listing: bool) -> None:
     spec = GridSpec.from_dict(json.loads((out / "spec.json").read_text()))
     misses, fps, n_gt, n_tp = [], [], 0, 0
+    by_arms: Counter[tuple[int, bool]] = Counter()
     for fn in sorted(out.glob("*.npz")):
         d = np.load(fn, allow_pickle=True)  # our own dump (object arrays of segment coordinates)
+        arms = _junction_arms(d)
         for k in range(d["prob"].shape[0]):
             gt = [Segment(a[0], a[1], frame="ego") for a in d["gt"][k]]
             sg = [Segment(a[0], a[1], frame="ego") for a in d["seg"][k]]
@@ -86,10 +115,12 @@ def report(out: Path, lo: float, hi: float, listing: bool) -> None:
             matched = {m.gt_index for m in res.matches} if res else set()
             prob, ch = d["prob"][k].astype(np.float32), d["ch"][k].astype(np.float32)
             rng = segment_range_m(segments_to_array(gt)) if gt else np.zeros(0)
+            gt_arms = _arms_of(gt, d["pose"][k], arms) if arms is not None and gt else [0] * len(gt)
             for i, s in enumerate(gt):
                 if not lo <= rng[i] < hi:
                     continue
                 n_gt += 1
+                by_arms[(gt_arms[i], i in matched)] += 1
                 if i in matched:
                     n_tp += 1
                     continue
@@ -118,6 +149,9 @@ def report(out: Path, lo: float, hi: float, listing: bool) -> None:
     print(f"unmatched predictions on a line but rotated > 8 deg: {len(fp_rot)}; nothing within 5 m: "
           f"{sum(1 for f in fps if not f['nearest_gt'] or f['nearest_gt'][0] >= 5.0)}")
     print("misses per log:", dict(Counter(m["log"] for m in misses).most_common()))
+    for n_arms in sorted({a for a, _ in by_arms if a}):
+        seen = by_arms[(n_arms, True)] + by_arms[(n_arms, False)]
+        print(f"lines at {n_arms}-arm junctions: {seen} views, {by_arms[(n_arms, False)]} missed")
     if listing:
         for m in misses:
             print("miss", m)
