@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The recipe that trains the packaged default checkpoint, on CPU, reproducibly (docs/model.md).
 #   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train tune evaluate (default: all)
-# Training towns: grid, arterial and (session 6) curved styles; validation: grid:13, arterial:23, curved:53 (held
-# out of training by train_default.toml's val_groups; tune picks the thresholds on them, VAL_TOWNS); evaluation
-# towns: irregular (a style never trained on).
+# Training towns: grid, arterial, (session 6) curved and (session 7) suburban styles; validation: grid:13,
+# arterial:23, curved:53 and suburban:63 (held out of training by train_default.toml's val_groups; tune picks the
+# thresholds on them, VAL_TOWNS); evaluation towns: irregular (a style never trained on).
 set -euo pipefail
 WORK=${1:?usage: tools/train_default.sh WORK_DIR [stage...]}
 shift || true
@@ -12,8 +12,8 @@ MC=${MAPCHECK:-.venv/bin/mapcheck}
 SIZE=${SIZE:-400}
 DUR=${DUR:-60}
 EPOCHS=${EPOCHS:-16}
-TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25 curved:51 curved:52 curved:53 curved:54 curved:55"}
-VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23 curved:53"}
+TRAIN_TOWNS=${TRAIN_TOWNS:-"grid:11 grid:12 grid:13 grid:14 grid:15 arterial:21 arterial:22 arterial:23 arterial:24 arterial:25 curved:51 curved:52 curved:53 curved:54 curved:55 suburban:61 suburban:62 suburban:63 suburban:64 suburban:65"}
+VAL_TOWNS=${VAL_TOWNS:-"grid:13 arterial:23 curved:53 suburban:63"}
 EVAL_TOWNS=${EVAL_TOWNS:-"irregular:31 irregular:32 irregular:33 irregular:34 irregular:35 irregular:36"}
 DRIVES=${DRIVES:-3}
 mkdir -p "$WORK"
