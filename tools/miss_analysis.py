@@ -34,9 +34,11 @@ from mapcheck.associate import associate
 from mapcheck.config import Config
 from mapcheck.evaluate import segment_range_m
 from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import load_map
 from mapcheck.lines import Segment, segments_to_array
+from mapcheck.sim.world import load_world
 
 
 def dump(out: Path, model: str | None, pairs: list[str]) -> None:
@@ -82,22 +84,20 @@ def _junction_arms(d: dict[str, np.ndarray] | np.lib.npyio.NpzFile) -> tuple[np.
     """Midpoints (map frame) and arm counts of the simulated town's stop lines, from world.json beside the map."""
     if "map_path" not in d:
         return None
-    world = Path(str(d["map_path"])).parent / "world.json"
-    if not world.is_file():
+    town = Path(str(d["map_path"])).parent
+    if not (town / "world.json").is_file():
         return None
-    w = json.loads(world.read_text())
-    degree = {i["id"]: i["degree"] for i in w["intersections"]}
-    mids = np.array([np.mean(s["xy_m"], axis=0) for s in w["stop_lines"]]).reshape(-1, 2)
-    return mids, np.array([degree.get(s["intersection_id"], 0) for s in w["stop_lines"]])
+    world = load_world(town)
+    degree = {i["id"]: i["degree"] for i in world.intersections}
+    mids = np.array([s.xy_m.mean(axis=0) for s in world.stop_lines_truth]).reshape(-1, 2)
+    return mids, np.array([degree.get(s.intersection_id, 0) for s in world.stop_lines_truth])
 
 
 def _arms_of(gt: list[Segment], pose: np.ndarray, arms: tuple[np.ndarray, np.ndarray]) -> list[int]:
     """Arm count of the junction of each ego-frame ground-truth line (its nearest world stop line's)."""
-    from mapcheck.geo import SE2
-
     map_T_ego = SE2(float(pose[0]), float(pose[1]), float(pose[2]))
     mids = map_T_ego.apply(np.array([s.midpoint for s in gt]).reshape(-1, 2))
-    near = np.argmin(np.hypot(*(mids[:, None, :] - arms[0][None, :, :]).transpose(2, 0, 1)), axis=1)
+    near = np.argmin(np.linalg.norm(mids[:, None, :] - arms[0][None, :, :], axis=2), axis=1)
     return [int(arms[1][j]) for j in near]
 
 
