@@ -2,7 +2,8 @@
 # The paper's three ablation tables as runs of the same training code at one reduced CPU budget (docs/results.md).
 #   tools/ablate.sh WORK_DIR [row...]     rows: SED S SE SD GM LI noELE noLI noGM noOCC noSEM noTH (default: all)
 #   and SEDc: S+E+D with its distance/direction targets computed on the training window (not the full grid)
-# Needs the towns and dataset of tools/train_default.sh WORK_DIR sim dataset. Every row: 5 epochs, cosine lr
+# Needs the towns and dataset of tools/train_default.sh WORK_DIR sim dataset; the table in docs/results.md was
+# measured on the six-town dataset given there (TRAIN_TOWNS=...). Every row: 5 epochs, cosine lr
 # 1e-3 -> 1e-5, validation only after the last epoch (no epoch picking), threshold tuned on one log of each
 # validation town, then `mapcheck evaluate` on the held-out irregular towns. Results: WORK_DIR/ablate/<row>/.
 set -euo pipefail

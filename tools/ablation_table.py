@@ -2,8 +2,8 @@
 
     .venv/bin/python tools/ablation_table.py WORK_DIR [row ...]
 
-Each cell is "P / R / **F1** % / MAE m" per range bin, as in docs/results.md; the threshold each row was
-evaluated at (tuned on the validation towns) is named beside it.
+Each cell is "P / R / **F1** % / MAE m" per range bin (docs/results.md's ablation table quotes the F1); the
+threshold each row was evaluated at (tuned on the validation towns) is named beside it.
 """
 
 from __future__ import annotations

@@ -16,14 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mapcheck.associate import associate
 from mapcheck.config import Config
-from mapcheck.evaluate import segment_range_m
-from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.detect.association import associate
+from mapcheck.detect.bins import segment_range_m
+from mapcheck.detect.segments import segments_to_array
+from mapcheck.evaluation.logs import EVAL_MAX_DIST_M, gt_segments_ego
 from mapcheck.hdmap import load_map
-from mapcheck.lines import segments_to_array
 from mapcheck.model.infer import Predictor
-from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import ReplayStats, iter_predictions
 
 
 def main() -> None:

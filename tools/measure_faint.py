@@ -18,7 +18,9 @@ import numpy as np
 from mapcheck.config import Config
 from mapcheck.hdmap import load_map
 from mapcheck.model.infer import Predictor
-from mapcheck.pipeline import LogInput, accumulate, process_log
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import process_log
+from mapcheck.validate.run import accumulate
 
 
 def main() -> None:

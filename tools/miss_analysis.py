@@ -17,7 +17,7 @@ network. ``--average-with DIR2`` scores the mean of two models' probabilities (a
 of the same logs), ``--thresholds T ...`` global thresholds instead of the checkpoint's.
 ``--hysteresis LOW ...`` also scores hysteresis extraction: components of ``prob >= LOW`` that hold at least 3
 cells above the checkpoint's threshold, fitted on all their cells (longer support for the line's
-angle). Used for the #5 analysis in docs/results.md.
+angle). Used for the miss analysis in docs/results.md.
 """
 
 from __future__ import annotations
@@ -30,20 +30,21 @@ from pathlib import Path
 
 import numpy as np
 
-from mapcheck.associate import associate
 from mapcheck.config import Config
-from mapcheck.evaluate import segment_range_m
-from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.detect.association import associate
+from mapcheck.detect.bins import segment_range_m
+from mapcheck.detect.segments import Segment, segments_to_array
+from mapcheck.evaluation.logs import EVAL_MAX_DIST_M, gt_segments_ego
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import load_map
-from mapcheck.lines import Segment, segments_to_array
 from mapcheck.sim.world import load_world
 
 
 def dump(out: Path, model: str | None, pairs: list[str]) -> None:
     from mapcheck.model.infer import Predictor
-    from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+    from mapcheck.validate.inputs import LogInput
+    from mapcheck.validate.process import ReplayStats, iter_predictions
 
     out.mkdir(parents=True, exist_ok=True)
     pred = Predictor(model, threads=2)
@@ -177,7 +178,7 @@ def score(
     thresholds: list[float] | None = None,
 ) -> None:
     from mapcheck.model.infer import Predictor
-    from mapcheck.pipeline import model_threshold
+    from mapcheck.validate.process import model_threshold
 
     cfg = Config.default()
     pred = Predictor(model, threads=1)
@@ -207,8 +208,8 @@ def _score_runs(
     runs: list[tuple[float, float | None]],
     merge: list[float],
 ) -> None:
-    from mapcheck.evaluate import RangeBinnedMetrics
-    from mapcheck.lines import mask_to_segments
+    from mapcheck.detect.segments import mask_to_segments
+    from mapcheck.evaluation.metrics import RangeBinnedMetrics
 
     for ml, low in runs:
         m = RangeBinnedMetrics()

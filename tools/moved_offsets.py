@@ -5,7 +5,7 @@
 Re-decides the town from its per-log cache (run `benchmarks/bench_changes.py` first) and prints, for every
 moved finding, the offset `decide` fitted and, per 10 m range bin, how many consistent detections it used and
 their perpendicular offsets at the map line's centre (median, min, max): whether a moved line's position error
-comes from far-range detections or from all of them (docs/results.md, session 6).
+comes from far-range detections or from all of them (docs/results.md, change detection).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.pipeline import LogInput
-from mapcheck.validate import validate
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.run import validate
 
 
 def main() -> None:
@@ -28,12 +28,12 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     args = ap.parse_args()
     decide: Any = importlib.import_module("mapcheck.changes.decide")  # the module, not the re-exported function
-    fit = decide._fit_observed
+    fit = decide.fit_observed
 
     def traced(xy: np.ndarray, consistent: list[Any]) -> Any:
         out = fit(xy, consistent)
         rng = np.array([o.range_m for o in consistent])
-        perp = np.array([decide._perp_at_centre(o) for o in consistent])
+        perp = np.array([decide.perp_at_centre(o) for o in consistent])
         mid = np.round(xy.mean(axis=0), 1)
         print(f"moved line at {mid.tolist()} (map frame): fitted offset {out[0]:.2f} m, {len(consistent)} detections")
         for lo in range(0, 60, 10):
@@ -45,7 +45,7 @@ def main() -> None:
                 )
         return out
 
-    decide._fit_observed = traced
+    decide.fit_observed = traced
     logs = [LogInput((p,)) for p in sorted(args.town.glob("drive*.mcap"))]
     with tempfile.TemporaryDirectory() as tmp:
         validate(logs, args.town / "stale" / "map.osm", Path(tmp) / "report", args.model, cache_dir=args.town / "cache")

@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 from shapely.geometry import LineString
 
-from mapcheck.changes.decide import _point_segment_m, signed_angle_deg
+from mapcheck.changes.evidence import signed_angle_deg
+from mapcheck.changes.geometry import point_segment_m
 from mapcheck.hdmap import load_map
-from mapcheck.pipeline import LogInput
-from mapcheck.validate import validate
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.run import validate
 
 
 def main() -> None:
@@ -49,9 +50,9 @@ def main() -> None:
             line = ""
             if known:
                 geoms = [(k, g) for k in known for g in (k.map_xy_m, k.observed_xy_m) if g is not None]
-                k, g = min(geoms, key=lambda kg: _point_segment_m(xy[[0, -1]].mean(axis=0), kg[1][[0, -1]]))
+                k, g = min(geoms, key=lambda kg: point_segment_m(xy[[0, -1]].mean(axis=0), kg[1][[0, -1]]))
                 line = (f"nearest known line {k.stop_line_id} ({k.finding}): midpoint "
-                        f"{_point_segment_m(xy[[0, -1]].mean(axis=0), g[[0, -1]]):.1f} m from it, angle "
+                        f"{point_segment_m(xy[[0, -1]].mean(axis=0), g[[0, -1]]):.1f} m from it, angle "
                         f"{signed_angle_deg(g[[0, -1]], xy[[0, -1]]):.0f} deg")
             print(f"{d.name} {'true ' if true_new else 'FALSE'} new: {f.observations} views, {f.detections} "
                   f"detections, {d_world:.1f} m from a world stop line; {line}")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The recipe that trains the packaged default checkpoint, on CPU, reproducibly (docs/model.md).
 #   tools/train_default.sh WORK_DIR [stage...]   stages: sim dataset train tune evaluate (default: all)
-# Training towns: grid, arterial, (session 6) curved and (session 7) suburban styles; validation: grid:13,
+# tools/train_default_model.sh runs it with every setting pinned to the shipped checkpoint's values.
+# Training towns: grid, arterial, curved and suburban styles; validation: grid:13,
 # arterial:23, curved:53 and suburban:63 (held out of training by train_default.toml's val_groups; tune picks the
 # thresholds on them, VAL_TOWNS); evaluation towns: irregular (a style never trained on).
 set -euo pipefail

@@ -5,7 +5,7 @@
 
 Prints the paper's table per threshold and the one with the best mean F1 over the five range bins; then the
 best threshold of each range bin on its own, and the table of that per-range threshold (linear between the bins'
-centres, ``mapcheck.lines.threshold_map``). ``--write-meta`` stores the better of the two in the checkpoint's
+centres, ``mapcheck.detect.segments.threshold_map``). ``--write-meta`` stores the better of the two in the checkpoint's
 ``inference`` metadata (``threshold`` and, when the per-range one wins, ``threshold_by_range``).
 """
 
@@ -17,13 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from mapcheck.config import Config
-from mapcheck.evaluate import BIN_EDGES_M, RangeBinnedMetrics
-from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.detect.bins import BIN_EDGES_M
+from mapcheck.detect.segments import Segment, Threshold, mask_to_segments, threshold_map
+from mapcheck.evaluation.logs import EVAL_MAX_DIST_M, gt_segments_ego
+from mapcheck.evaluation.metrics import RangeBinnedMetrics
 from mapcheck.hdmap import load_map
-from mapcheck.lines import Segment, Threshold, mask_to_segments, threshold_map
 from mapcheck.model.checkpoint import update_meta
 from mapcheck.model.infer import Predictor
-from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import ReplayStats, iter_predictions
 
 
 def _score(frames: list[tuple[list[Segment], np.ndarray]], pred: Predictor, t: Threshold) -> RangeBinnedMetrics:
