@@ -5,7 +5,8 @@ Rule, first match wins (documented in docs/formats.md):
 2. ``map_projector_info.yaml`` beside the map (Autoware): MGRS, TransverseMercator, LocalCartesianUTM or Local.
 3. Nodes carry ``local_x``/``local_y`` and a valid ``mgrs_code`` (or lat/lon that fix the MGRS square): the
    Autoware MGRS frame, with local coordinates used as they are and checked against lat/lon (0.05 m).
-4. Nodes carry lat/lon: transverse Mercator at the centre of their lat/lon bounding box, rounded to 1e-3 deg.
+4. Nodes carry lat/lon: transverse Mercator at the centre of their lat/lon bounding box, rounded to 1e-3 deg
+   (the longitude box is the shortest arc, so a map across the antimeridian is centred on it).
 5. Nodes carry only local coordinates: a local frame, georeferenced only with ``--local-crs``.
 """
 
@@ -26,6 +27,22 @@ from mapcheck.hdmap.osm import OsmData
 
 PROJECTOR_FILE = "map_projector_info.yaml"
 LOCAL_AGREEMENT_M = 0.05
+
+
+def lon_centre(lons: Any) -> float:
+    """The centre longitude (deg) of the shortest arc holding all ``lons``: across the antimeridian it is near 180.
+
+    The plain bounding-box centre of 179.99 and -179.99 is 0, on the other side of the earth.
+    """
+    v = np.sort(np.mod(np.asarray(lons, dtype=np.float64).ravel() + 180.0, 360.0) - 180.0)
+    if v.size == 0:
+        return 0.0
+    gaps = np.diff(np.append(v, v[0] + 360.0))  # the gap after each longitude; the last one wraps around
+    k = int(np.argmax(gaps))
+    if k == v.size - 1:  # the widest gap is the one across the antimeridian: the plain centre
+        return float(0.5 * (v[0] + v[-1]))
+    c = 0.5 * (v[k + 1] + v[k] + 360.0)
+    return float(c - 360.0 if c > 180.0 else c)
 
 
 def parse_origin(text: str) -> tuple[float, float]:
@@ -125,7 +142,7 @@ def choose_frame(
         lats = np.array([float(n.lat) for n in has_latlon])
         lons = np.array([float(n.lon) for n in has_latlon])
         lat0 = round(0.5 * (lats.min() + lats.max()), 3)
-        lon0 = round(0.5 * (lons.min() + lons.max()), 3)
+        lon0 = round(lon_centre(lons), 3)
         return MapFrame.transverse_mercator(lat0, lon0), False, "bbox_centre"
     return MapFrame.local(local_crs), False, "empty"
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from mapcheck.errors import GeoError, InputNotFoundError, MapError
 from mapcheck.geo import MapFrame
-from mapcheck.hdmap.frames import parse_origin
+from mapcheck.hdmap.frames import lon_centre, parse_origin
 from mapcheck.hdmap.intersections import group_intersections
 from mapcheck.hdmap.model import HDMap, MapProblem, StopLine
 from mapcheck.io import write_text_atomic
@@ -39,7 +39,7 @@ def load_geojson(path: str | Path, origin: str = "") -> HDMap:
     if not p.is_file():
         raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
+        doc = json.loads(p.read_text(encoding="utf-8-sig"))  # a UTF-8 BOM is allowed
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MapError(f"not valid JSON ({exc})", where=str(p), hint="pass a GeoJSON FeatureCollection") from exc
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection" or not isinstance(doc.get("features"), list):
@@ -70,7 +70,7 @@ def load_geojson(path: str | Path, origin: str = "") -> HDMap:
         lat0, lon0 = parse_origin(origin)
     elif raw:
         allc = np.array([c for _, cs, _ in raw for c in cs])
-        lon0 = round(0.5 * float(allc[:, 0].min() + allc[:, 0].max()), 3)
+        lon0 = round(lon_centre(allc[:, 0]), 3)  # the shortest arc: right across the antimeridian too
         lat0 = round(0.5 * float(allc[:, 1].min() + allc[:, 1].max()), 3)
     else:
         lat0, lon0 = 0.0, 0.0

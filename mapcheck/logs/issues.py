@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -23,9 +24,23 @@ ISSUE_KINDS: dict[str, str] = {
     "unknown_type": "a topic's message type has no definition in the log or mapcheck's typestore",
     "pose_frame": "the pose is given in a frame other than the map frame; it is used as the map frame",
     "gnss_pose": "poses come from GNSS fixes (heading from motion)",
+    "crc_mismatch": "an MCAP chunk's records do not match its uncompressed_crc; the chunk's messages are skipped",
 }
 
 SEVERITIES = ("info", "warning", "error")
+
+# kind -> what happened to the frames an issue of that kind skipped (for "N sweeps failed to decode (...)")
+SKIP_WHAT: dict[str, str] = {
+    "decode_error": "failed to decode",
+    "empty_sweep": "had no finite points",
+    "pose_missing": "had no pose before and after them",
+    "pose_gap": "fell into pose gaps",
+    "pose_jump": "fell between pose jumps",
+    "out_of_order": "were out of order",
+}
+# the "TOPIC: sweep at 12.3 s: " / "TOPIC: message at log time 12.3 s " head of a message, and its "; skipped" tail
+_MSG_HEAD = re.compile(r"^(?:\S+: )?(?:sweep|message) at (?:log time )?-?[\d.]+ s:? ")
+_MSG_TAIL = re.compile(r";? (?:sweep )?skipped$")
 
 
 @dataclass(frozen=True)
@@ -53,17 +68,38 @@ class IssueLog:
         self.items: list[ReplayIssue] = []
         self.counts: Counter[str] = Counter()
         self.skipped_frames = 0
+        self.skipped_by_kind: Counter[str] = Counter()
+        self.first_skip: dict[str, str] = {}  # kind -> message of its first issue that skipped frames
 
     def add(self, issue: ReplayIssue) -> None:
         """Record one issue."""
         self.counts[issue.kind] += 1
         self.skipped_frames += issue.skipped_frames
+        if issue.skipped_frames:
+            self.skipped_by_kind[issue.kind] += issue.skipped_frames
+            self.first_skip.setdefault(issue.kind, issue.message)
         if len(self.items) < self.max_kept:
             self.items.append(issue)
 
     def warn(self, kind: str, message: str, **kw: Any) -> None:
         """Shorthand for a warning."""
         self.add(ReplayIssue(kind, "warning", message, **kw))
+
+    def skipped_summary(self, noun: str = "frames") -> str:
+        """Why frames were skipped, most first: ``"60 sweeps failed to decode (PointCloud2 has no z field)"``.
+
+        The reason in brackets is the first such issue's own (decode errors and other kinds without a fixed
+        meaning); '' when nothing was skipped.
+        """
+        parts = []
+        for kind, n in self.skipped_by_kind.most_common():
+            what = SKIP_WHAT.get(kind, f"were skipped ({kind})")
+            part = f"{n} {noun} {what}"
+            if kind == "decode_error" or kind not in SKIP_WHAT:
+                reason = _MSG_TAIL.sub("", _MSG_HEAD.sub("", self.first_skip.get(kind, "")))
+                part += f" ({reason})" if reason else ""
+            parts.append(part)
+        return "; ".join(parts)
 
     def summary(self) -> dict[str, Any]:
         """Counts per kind, skipped frames and whether the list was cut."""

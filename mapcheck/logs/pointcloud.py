@@ -74,23 +74,45 @@ def _field_dtype(msg: Any) -> tuple[np.dtype[Any], dict[str, str]]:
     return dtype, kinds
 
 
+def _require_xyz(kinds: dict[str, str]) -> None:
+    missing = [c for c in ("x", "y", "z") if c not in kinds]
+    if missing:
+        raise LogError(
+            f"PointCloud2 has no {'/'.join(missing)} field (fields: {', '.join(kinds) or 'none'})",
+            hint="only clouds with x, y, z can be used",
+        )
+
+
+def _check_size(msg: Any, size: int) -> tuple[int, int, int]:
+    """(row_step, row_bytes, bytes needed) of the layout; LogError when ``size`` data bytes are too few."""
+    height, width, point_step = int(msg.height), int(msg.width), int(msg.point_step)
+    row_bytes = width * point_step
+    row_step = max(int(msg.row_step), row_bytes)
+    need = (height - 1) * row_step + row_bytes if height * width and point_step else 0
+    if size < need:
+        raise LogError(
+            f"PointCloud2 data has {size} bytes, layout {height}x{width}x{point_step} (row_step {row_step}) "
+            f"needs {need}",
+            hint="the message is truncated or its header is wrong",
+        )
+    return row_step, row_bytes, need
+
+
+def check_layout(msg: Any) -> None:
+    """Raise the LogError ``decode_pointcloud2`` would raise for this message's layout, decoding no points."""
+    _require_xyz(_field_dtype(msg)[1])
+    _check_size(msg, len(msg.data))
+
+
 def _records(msg: Any, dtype: np.dtype[Any]) -> AnyArray:
     height, width = int(msg.height), int(msg.width)
-    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    point_step = int(msg.point_step)
     n = height * width
     data = np.asarray(msg.data, dtype=np.uint8) if not isinstance(msg.data, bytes | bytearray) else msg.data
     buf = np.frombuffer(data, dtype=np.uint8)
     if n == 0 or point_step == 0:
         return np.zeros(0, dtype=dtype)
-    row_bytes = width * point_step
-    row_step = max(row_step, row_bytes)
-    need = (height - 1) * row_step + row_bytes
-    if buf.size < need:
-        raise LogError(
-            f"PointCloud2 data has {buf.size} bytes, layout {height}x{width}x{point_step} (row_step {row_step}) "
-            f"needs {need}",
-            hint="the message is truncated or its header is wrong",
-        )
+    row_step, row_bytes, need = _check_size(msg, buf.size)
     if row_step == row_bytes or height == 1:
         return np.frombuffer(buf, dtype=dtype, count=n)
     padded = np.zeros(height * row_step, dtype=np.uint8)
@@ -110,12 +132,7 @@ def decode_pointcloud2(msg: Any, stamp_ns: int | None = None, intensity_scale: f
     Missing intensity gives zeros (scale 1.0); a ring-like field (``RING_FIELDS``) fills ``ring``.
     """
     dtype, kinds = _field_dtype(msg)
-    missing = [c for c in ("x", "y", "z") if c not in kinds]
-    if missing:
-        raise LogError(
-            f"PointCloud2 has no {'/'.join(missing)} field (fields: {', '.join(kinds) or 'none'})",
-            hint="only clouds with x, y, z can be used",
-        )
+    _require_xyz(kinds)
     rec = _records(msg, dtype)
     cols = [_first(rec[c]) for c in ("x", "y", "z")]
     limit = np.float32(MAX_RANGE_M)
@@ -154,11 +171,6 @@ def decode_pointcloud2(msg: Any, stamp_ns: int | None = None, intensity_scale: f
         ring=ring,
         intensity_scale=float(scale),
     )
-
-
-def pointcloud_fields(msg: Any) -> list[tuple[str, int, str, int]]:
-    """(name, offset, numpy type, count) of each field, for inspection."""
-    return [(str(f.name), int(f.offset), POINTFIELD_DTYPES.get(int(f.datatype), "?"), int(f.count)) for f in msg.fields]
 
 
 SWEEP_DTYPE = np.dtype(

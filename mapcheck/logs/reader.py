@@ -4,6 +4,10 @@ One source per file (or per rosbag2 folder with metadata.yaml), each through ros
 typestore as default; files are recognized by content (magic bytes), not by name. A file rosbags cannot open
 (a truncated ROS 1 bag or MCAP) is scanned front to back by ``mapcheck.logs.recover`` instead; one that cannot
 be read at all is reported and left out, and only when nothing is readable is it an error.
+
+A rosbag2 folder's time span and counts come from its storage files, not from what metadata.yaml claims. An
+MCAP chunk that fails its CRC stops rosbags; the file is then read on by the salvage scanner, which skips
+that chunk's messages and reports it (``crc_mismatch``).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from rosbags.highlevel import AnyReader
 from mapcheck.errors import InputNotFoundError, LogError
 from mapcheck.logs.issues import IssueLog, ReplayIssue
 from mapcheck.logs.msgs import typestore
-from mapcheck.logs.recover import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC, McapSalvage, Ros1Salvage
+from mapcheck.logs.recover import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC, BadChunk, McapSalvage, Ros1Salvage
 
 LOG_SUFFIXES: tuple[str, ...] = (".bag", ".db3", ".mcap")
 _FMT_SUFFIX = {"ros1": ".bag", "sqlite3": ".db3", "mcap": ".mcap"}
@@ -52,6 +56,9 @@ class Source:
     salvage: Any = None
     store: Any = None
     tmpdir: Path | None = None
+    mcap_files: list[Path] = field(default_factory=list)  # the MCAP files behind it (read on past a bad CRC)
+    _crc_log: IssueLog | None = None  # the issue log the chunks in _crc_done were reported to
+    _crc_done: set[tuple[str, int]] = field(default_factory=set)
 
     def has_type(self, msgtype: str) -> bool:
         """True when this source can deserialize ``msgtype``."""
@@ -70,30 +77,61 @@ class Source:
         last = self.start_ns
         n = 0
         if self.salvage is not None:
-            scanner = self.salvage.__class__(self.path, *([] if self.fmt == "ros1" else [typestore()]))
-            for rec in scanner.messages():
-                if (topics is None or rec.topic in topics) and (start_ns is None or rec.log_ns >= start_ns):
-                    yield rec.log_ns, rec.topic, rec.msgtype, rec.data, self
-            self.store = scanner.store
+            yield from self._scan(topics, issues, start_ns, None)
             return
         conns = [c for c in self.reader.connections if topics is None or c.topic in topics]
         if not conns:
             return
+        failed: Exception | None = None
         try:
             for conn, log_ns, data in self.reader.messages(connections=conns, start=start_ns):
                 last, n = log_ns, n + 1
                 yield log_ns, conn.topic, conn.msgtype, data, self
         except Exception as exc:  # noqa: BLE001 - any damage ends this file, the rest of the log goes on
-            issues.add(
-                ReplayIssue(
-                    "log_truncated",
-                    "error",
-                    f"{self.path} broke after {n} messages (log time {last / 1e9:.3f} s): {exc}; "
-                    "messages up to there are used",
-                    source=str(self.path),
-                    stamp_ns=last,
-                )
+            failed = exc
+        if failed is None:
+            return
+        if self.mcap_files and "checksum mismatch" in str(failed).lower():
+            # rosbags read every message before the bad chunk's start (time order): the scanner goes on after them
+            yield from self._scan(topics, issues, start_ns, last if n else None)
+            return
+        issues.add(
+            ReplayIssue(
+                "log_truncated",
+                "error",
+                f"{self.path} broke after {n} messages (log time {last / 1e9:.3f} s): {one_line(failed)}; "
+                "messages up to there are used",
+                source=str(self.path),
+                stamp_ns=last,
             )
+        )
+
+    def _scan(self, topics: set[str] | None, issues: IssueLog, start_ns: int | None,
+              after_ns: int | None) -> Iterator[RawMessage]:
+        """Messages read front to back by the salvage scanner (chunks failing their CRC skipped and reported)."""
+        for path in self.mcap_files or [self.path]:
+            scanner: Any = Ros1Salvage(path) if self.fmt == "ros1" else McapSalvage(path, typestore())
+            for rec in scanner.messages():
+                self._report_crc(path, scanner.result.bad_chunks, issues)
+                if ((topics is None or rec.topic in topics) and (start_ns is None or rec.log_ns >= start_ns)
+                        and (after_ns is None or rec.log_ns > after_ns)):
+                    yield rec.log_ns, rec.topic, rec.msgtype, rec.data, self
+            self._report_crc(path, scanner.result.bad_chunks, issues)
+            if self.reader is None:
+                self.store = scanner.store
+
+    def _report_crc(self, path: Path, bad: list[BadChunk], issues: IssueLog) -> None:
+        """One ``crc_mismatch`` issue per bad chunk and run (a run may read a file more than once)."""
+        if self._crc_log is not issues:
+            self._crc_log, self._crc_done = issues, set()
+        for b in bad:
+            if (str(path), b.offset) in self._crc_done:
+                continue
+            self._crc_done.add((str(path), b.offset))
+            issues.add(ReplayIssue(
+                "crc_mismatch", "warning", f"{path}: the chunk at byte {b.offset} (log time {b.start_ns / 1e9:.3f} "
+                f"to {b.end_ns / 1e9:.3f} s) does not match its CRC; its {b.messages} messages are skipped",
+                source=str(path), stamp_ns=b.start_ns))
 
     def close(self) -> None:
         """Release files and temp links."""
@@ -106,6 +144,11 @@ class Source:
         if self.tmpdir is not None:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
             self.tmpdir = None
+
+
+def one_line(exc: object) -> str:
+    """An error's text on one line (YAML and other parser errors span several)."""
+    return " ".join(str(exc).split())
 
 
 def sniff(path: Path) -> str:
@@ -165,13 +208,34 @@ def _open_one(path: Path, fmt: str, issues: IssueLog) -> Source | None:
     except Exception as exc:  # noqa: BLE001 - fall back to salvage below
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-        return _salvage(path, fmt, str(exc), issues)
+        return _salvage(path, fmt, one_line(exc), issues)
     src = Source(path, fmt, reader=reader, store=reader.typestore, tmpdir=tmp)
     for topic, info in reader.topics.items():
         src.topics[topic] = TopicCount(info.msgtype or "?", int(info.msgcount))
     if reader.message_count:
         src.start_ns, src.end_ns = int(reader.start_time), int(reader.end_time)
+    storages = [st for r in reader.readers for st in getattr(getattr(r, "storage", None), "storages", [])]
+    if fmt == "rosbag2" and storages:
+        _use_stored_facts(src, storages)
+    if fmt == "mcap":
+        src.mcap_files = [path]
+    elif storages and all(type(st).__name__ == "McapReader" for st in storages) and not any(
+            getattr(r, "compression_mode", None) == "message" for r in reader.readers):
+        src.mcap_files = [Path(st.path) for st in storages]
     return src
+
+
+def _use_stored_facts(src: Source, storages: list[Any]) -> None:
+    """Span and counts of a rosbag2 folder from its storage files' own indexes, not what metadata.yaml claims."""
+    counts: dict[str, int] = {}
+    for st in storages:
+        for conn in st.connections:
+            counts[conn.topic] = counts.get(conn.topic, 0) + int(conn.msgcount)
+    for topic, tc in src.topics.items():
+        tc.count = counts.get(topic, 0)
+    spans = [st.metadata for st in storages if st.metadata.message_count]
+    src.start_ns = min((int(m.start_time) for m in spans), default=0)
+    src.end_ns = max((int(m.end_time) for m in spans), default=0)
 
 
 def _salvage(path: Path, fmt: str, why: str, issues: IssueLog) -> Source | None:

@@ -2,13 +2,15 @@
 
 rosbags needs a bag's index (ROS 1) or summary (MCAP), which a truncated file lacks. These readers scan the file
 front to back instead, yield every complete message they find (chunk by chunk, sorted by log time inside a
-chunk), and record where and why the scan stopped in ``broke_at`` / ``reason``.
+chunk), and record where and why the scan stopped in ``broke_at`` / ``reason``. An MCAP chunk whose
+``uncompressed_crc`` (when set) does not match its records is skipped and listed in ``bad_chunks``.
 """
 
 from __future__ import annotations
 
 import bz2
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +39,16 @@ class RawRecord:
 
 
 @dataclass
+class BadChunk:
+    """An MCAP chunk whose records do not match its CRC: where it is, its log-time span, messages in it."""
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    messages: int
+
+
+@dataclass
 class ScanResult:
     """What a salvage scan found."""
 
@@ -45,6 +57,32 @@ class ScanResult:
     broke_at: int | None = None  # byte offset where reading stopped (None: reached a clean end)
     reason: str = ""
     size: int = 0
+    bad_chunks: list[BadChunk] = field(default_factory=list)  # skipped: CRC mismatch
+
+
+def mcap_decompress(compression: str, data: bytes) -> bytes:
+    """The records of an MCAP chunk from its stored bytes ("" | zstd | lz4)."""
+    if compression == "zstd":
+        try:
+            from compression import zstd  # type: ignore[import-not-found]
+        except ImportError:
+            from backports import zstd
+        return bytes(zstd.decompress(data))
+    if compression == "lz4":
+        from lz4.frame import decompress  # type: ignore[import-untyped]
+
+        return bytes(decompress(data))
+    if compression:
+        raise _BrokenError(f"unknown chunk compression {compression!r}")
+    return data
+
+
+def mcap_chunk_crc(body: bytes) -> tuple[int, int]:
+    """(stored uncompressed_crc, crc32 of the decompressed records) of an MCAP Chunk record's body."""
+    (stored,) = struct.unpack_from("<I", body, 24)
+    comp, pos = _mcap_str(body, 28)
+    (size,) = struct.unpack_from("<Q", body, pos)
+    return stored, zlib.crc32(mcap_decompress(comp, body[pos + 8 : pos + 8 + size]))
 
 
 def _read(src: BinaryIO, n: int) -> bytes:
@@ -166,7 +204,7 @@ class Ros1Salvage:
                         if comp == "bz2":
                             data = bz2.decompress(data)
                         elif comp == "lz4":
-                            from lz4.frame import decompress  # type: ignore[import-untyped]
+                            from lz4.frame import decompress
 
                             data = decompress(data)
                         elif comp != "none":
@@ -211,6 +249,7 @@ class McapSalvage:
         self._schemas: dict[int, str] = {}
         self._channels: dict[int, tuple[str, str]] = {}
         self.result = ScanResult(size=path.stat().st_size)
+        self._at = 0  # file offset of the top-level record being read
 
     def _schema(self, buf: bytes) -> None:
         (sid,) = struct.unpack_from("<H", buf, 0)
@@ -261,25 +300,26 @@ class McapSalvage:
                 start = 8 + 8 + 8 + 4
                 comp, p2 = _mcap_str(body, start)
                 (size,) = struct.unpack_from("<Q", body, p2)
-                data = body[p2 + 8 : p2 + 8 + size]
-                if comp == "zstd":
-                    try:
-                        from compression import zstd  # type: ignore[import-not-found]
-                    except ImportError:
-                        from backports import zstd
-                    data = zstd.decompress(data)
-                elif comp == "lz4":
-                    from lz4.frame import decompress
-
-                    data = decompress(data)
-                elif comp:
-                    raise _BrokenError(f"unknown chunk compression {comp!r}")
+                data = mcap_decompress(comp, body[p2 + 8 : p2 + 8 + size])
+                (crc,) = struct.unpack_from("<I", body, 24)
+                if crc and zlib.crc32(data) != crc:
+                    self._bad_chunk(body, data)
+                    continue
                 yield from self._records(data, True)
             elif op == 0x02 and not chunked:
                 return
         if chunked:
             out.sort(key=lambda r: r.log_ns)
         yield from out
+
+    def _bad_chunk(self, body: bytes, data: bytes) -> None:
+        """Note a chunk that fails its CRC; its schemas and channels are kept (later chunks use them)."""
+        start_ns, end_ns = struct.unpack_from("<QQ", body, 0)
+        try:
+            n = sum(1 for _ in self._records(data, True, tolerant=True))
+        except (struct.error, ValueError, UnicodeDecodeError, _BrokenError):
+            n = 0
+        self.result.bad_chunks.append(BadChunk(self._at, int(start_ns), int(end_ns), n))
 
     def messages(self) -> Iterator[RawRecord]:
         """Every complete message, in file order (time order inside each chunk)."""
@@ -289,7 +329,7 @@ class McapSalvage:
                 res.broke_at, res.reason = 0, "not an MCAP file (bad magic)"
                 return
             while True:
-                pos = src.tell()
+                pos = self._at = src.tell()
                 try:
                     head = src.read(9)
                     if not head:

@@ -8,8 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from mapcheck.geo import SE3
 from mapcheck.typing import Float32Array, FloatArray, Int32Array, IntArray, UInt8Array
 
@@ -108,20 +106,6 @@ class GroundLayer:
 
 
 SEMANTIC_CLASSES: tuple[str, ...] = ("unknown", "road", "sidewalk", "grass", "other")
-
-
-def empty_tracks(stamp_ns: int, frame_id: str = "map") -> TrackedObjects:
-    """A TrackedObjects with no objects."""
-    return TrackedObjects(
-        stamp_ns,
-        frame_id,
-        np.zeros(0, np.int64),
-        np.zeros(0, np.uint8),
-        np.zeros((0, 2)),
-        np.zeros(0),
-        np.zeros((0, 2)),
-        np.zeros((0, 2)),
-    )
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,8 @@ Message definitions are embedded (mcap schemas, the sqlite3 ``message_definition
 records). The log is written into a temp path beside the target and renamed on close; an exception inside the
 ``with`` block leaves nothing behind. Path rules: ``fmt="mcap"`` and a ``.mcap`` path give one self-contained
 file, any other path a rosbag2 folder (metadata.yaml + file); the same for ``sqlite3`` and ``.db3``; ``ros1``
-writes one bag file at ``path``. Log time of each message is its stamp.
+writes one bag file at ``path``. Log time of each message is its stamp. MCAP chunks get their
+``uncompressed_crc`` (rosbags leaves it 0), so readers can tell damaged chunks.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import struct
 import tempfile
 from functools import cache
 from pathlib import Path
@@ -28,6 +30,7 @@ from mapcheck.errors import InputError, LogError
 from mapcheck.geo import SE3
 from mapcheck.logs.msgs import CUSTOM_MSGS, SIM_TOPICS, typestore
 from mapcheck.logs.pointcloud import encode_pointcloud2
+from mapcheck.logs.recover import MCAP_MAGIC, mcap_chunk_crc
 from mapcheck.logs.types import GnssFix, GroundLayer, LidarSweep, PoseSample, TrackedObjects
 
 FORMATS: tuple[str, ...] = ("mcap", "sqlite3", "ros1")
@@ -244,6 +247,8 @@ class LogWriter:
         self._closed = True
         try:
             self._writer.close()
+            if self.fmt == "mcap":
+                fill_mcap_crcs(self._inner / f"{self._inner.name}.mcap")
             if self._ros1:
                 src = self._tmp / f"{self.path.stem}.bag"
             elif self.single_file:
@@ -264,6 +269,26 @@ class LogWriter:
         except Exception:  # noqa: BLE001 - aborting anyway
             pass
         shutil.rmtree(self._tmp, ignore_errors=True)
+
+
+def fill_mcap_crcs(path: Path) -> int:
+    """Set the ``uncompressed_crc`` of every MCAP chunk that has none (0), in place; returns how many were set."""
+    done = 0
+    with path.open("r+b") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogError(f"not an MCAP file: {path}")
+        while len(head := f.read(9)) == 9 and head[0] != 0x02:  # up to the footer
+            start = f.tell()
+            (size,) = struct.unpack_from("<Q", head, 1)
+            if head[0] == 0x06:
+                body = f.read(size)
+                stored, crc = mcap_chunk_crc(body)
+                if stored == 0:
+                    f.seek(start + 24)
+                    f.write(struct.pack("<I", crc))
+                    done += 1
+            f.seek(start + size)
+    return done
 
 
 def _replace(src: Path, dst: Path) -> None:

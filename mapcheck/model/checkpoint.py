@@ -11,6 +11,7 @@ with either suffix or none. Metadata keys: ``format``, ``channels``, ``grid`` (G
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,13 +22,15 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from mapcheck.errors import InputNotFoundError, ModelError
+from mapcheck.errors import InputError, InputNotFoundError, ModelError
 from mapcheck.grid.spec import GridSpec
 from mapcheck.io import atomic_path, write_text_atomic
 from mapcheck.model.targets import TargetConfig
 from mapcheck.model.unet import ModelConfig, StopLineUNet
 
 FORMAT = "mapcheck.stopline/1"
+MAX_GRID_CELLS = 1 << 26  # 8192 x 8192 cells; the default grid has 81,920
+_GRID_KEYS = ("resolution_m", "ahead_m", "behind_m", "side_m")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "data" / "stopline_default"
 
 
@@ -127,6 +130,67 @@ def _read_meta(w_path: Path, m_path: Path) -> dict[str, Any]:
     return meta
 
 
+def _meta_error(what: str, where: str) -> ModelError:
+    return ModelError(f"checkpoint metadata {what}", where=where, hint="re-save it with `mapcheck train`")
+
+
+def _typed(meta: dict[str, Any], key: str, typ: type, where: str) -> Any:
+    """``meta[key]`` when present and of type ``typ`` (bools are not numbers); else a one-line ModelError."""
+    if key not in meta:
+        raise _meta_error(f"lacks {key!r}", where)
+    value = meta[key]
+    if isinstance(value, bool) or not (isinstance(value, typ) or (typ is float and isinstance(value, int))):
+        raise _meta_error(f"{key!r} is {type(value).__name__} {str(value)[:40]!r}, expected {typ.__name__}", where)
+    return value
+
+
+def _checked_grid(grid: dict[str, Any], in_channels: int, where: str) -> GridSpec:
+    """The GridSpec of the metadata, refused before anything is allocated when it is absurdly large."""
+    vals = {k: float(_typed(grid, k, float, where)) for k in _GRID_KEYS if k in grid}
+    bad = [k for k, v in vals.items() if not (math.isfinite(v) and v >= 0) or (k == "resolution_m" and v <= 0)]
+    if "multiple" in grid and _typed(grid, "multiple", int, where) < 1:
+        bad.append("multiple")
+    if bad:
+        raise _meta_error(f"grid {bad[0]} is {grid[bad[0]]}, expected a positive number", where)
+    d = GridSpec()
+    res = vals.get("resolution_m", d.resolution_m)
+    cells = ((vals.get("ahead_m", d.ahead_m) + vals.get("behind_m", d.behind_m)) / res) * (
+        2 * vals.get("side_m", d.side_m) / res)
+    if cells > MAX_GRID_CELLS:
+        gib = cells * in_channels * 4 / 2**30
+        raise _meta_error(f"grid of {cells:.3g} cells at {res:g} m ({gib:.3g} GiB per frame) is above the "
+                          f"{MAX_GRID_CELLS} cell limit", where)
+    try:
+        return GridSpec.from_dict(grid)
+    except (InputError, TypeError, ValueError) as exc:
+        raise _meta_error(f"grid is invalid ({exc})", where) from exc
+
+
+def _checked_meta(meta: dict[str, Any], where: str) -> tuple[tuple[str, ...], GridSpec, ModelConfig, TargetConfig]:
+    """Channels, grid, model and target config of checkpoint metadata; missing or mistyped keys are ModelErrors."""
+    channels = _typed(meta, "channels", list, where)
+    n_in = _typed(meta, "in_channels", int, where)
+    if not all(isinstance(c, str) for c in channels) or n_in != len(channels) or n_in < 1:
+        raise _meta_error(f"has {n_in} in_channels but channels {str(channels)[:80]}", where)
+    spec = _checked_grid(_typed(meta, "grid", dict, where), n_in, where)
+    model = _typed(meta, "model", dict, where)
+    targets = _typed(meta, "targets", dict, where) if "targets" in meta else {}
+    try:
+        return tuple(channels), spec, ModelConfig.from_dict(model), TargetConfig(**targets)
+    except (InputError, TypeError, ValueError) as exc:  # ModelError is an InputError
+        what = exc.what if isinstance(exc, InputError) else str(exc)
+        raise _meta_error(f"model or targets are invalid ({what})", where) from exc
+
+
+def _check_finite(state: dict[str, torch.Tensor], where: str) -> None:
+    """Refuse weights with NaN or infinite values, naming the first such tensor."""
+    for name, t in state.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            n = int((~torch.isfinite(t)).sum())
+            raise ModelError(f"checkpoint tensor {name!r} has {n} NaN or infinite value(s)", where=where,
+                             hint="the training diverged or the file is damaged; use another checkpoint")
+
+
 def channel_difference(expected: Sequence[str], got: Sequence[str]) -> str:
     """A human summary of how two channel lists differ ('' when equal)."""
     exp, have = list(expected), list(got)
@@ -158,8 +222,7 @@ def load_checkpoint(
             f"checkpoint not found: {w_path}", hint="train one with `mapcheck train DS --out CKPT`"
         )
     meta = _read_meta(w_path, m_path)
-    ck_channels = tuple(str(c) for c in meta["channels"])
-    ck_spec = GridSpec.from_dict(meta["grid"])
+    ck_channels, ck_spec, cfg, tcfg = _checked_meta(meta, str(m_path if m_path.is_file() else w_path))
     if channels is not None:
         diff = channel_difference(ck_channels, channels)
         if diff:
@@ -176,15 +239,14 @@ def load_checkpoint(
             where=str(w_path),
             hint="use the [grid] settings the checkpoint was trained with",
         )
-    cfg = ModelConfig.from_dict(meta["model"])
-    model = StopLineUNet(int(meta["in_channels"]), cfg)
+    model = StopLineUNet(len(ck_channels), cfg)
     try:
         state = load_file(str(w_path), device="cpu")
+        _check_finite(state, str(w_path))
         model.load_state_dict(state, strict=True)
     except (SafetensorError, OSError, RuntimeError) as exc:
         raise ModelError(f"checkpoint weights unreadable or mismatched ({exc})", where=str(w_path)) from exc
     model.to(device).eval()
-    tcfg = TargetConfig(**meta.get("targets", {}))
     return Checkpoint(model, ck_channels, ck_spec, cfg, tcfg, meta, w_path)
 
 
