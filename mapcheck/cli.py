@@ -14,23 +14,43 @@ from collections.abc import Sequence
 import click
 
 from mapcheck import __version__
-from mapcheck.config import Config
 from mapcheck.errors import MapcheckError
 
-# Command modules under mapcheck.commands, each exposing COMMANDS (list of click commands).
-_COMMAND_MODULES: tuple[str, ...] = (
-    "mapcheck.commands.map_cmd",
-    "mapcheck.commands.model_cmd",
-    "mapcheck.commands.inspect_cmd",
-    "mapcheck.commands.grid_cmd",
-    "mapcheck.commands.simulate_cmd",
-    "mapcheck.commands.simulate_drive",
-    "mapcheck.commands.evaluate_cmd",
-    "mapcheck.commands.validate_cmd",
-)
+# Each top-level command -> the modules under mapcheck.commands that define it; each module exposes COMMANDS (a list
+# of click commands). A module is imported only when one of its commands is looked up (run, or listed by --help), so
+# `mapcheck map info` does not import the grid, the model or the log readers. A new command needs a line here
+# (tests/test_startup_imports.py checks that this table and the modules' COMMANDS agree).
+_COMMAND_MODULES: dict[str, tuple[str, ...]] = {
+    "map": ("mapcheck.commands.map_cmd",),
+    "train": ("mapcheck.commands.model_cmd",),
+    "dataset": ("mapcheck.commands.model_cmd",),
+    "explain": ("mapcheck.commands.model_cmd",),
+    "inspect": ("mapcheck.commands.inspect_cmd",),
+    "grid": ("mapcheck.commands.grid_cmd",),
+    "simulate": ("mapcheck.commands.simulate_cmd", "mapcheck.commands.simulate_drive"),
+    "evaluate": ("mapcheck.commands.evaluate_cmd",),
+    "validate": ("mapcheck.commands.validate_cmd",),
+    "demo": ("mapcheck.commands.validate_cmd",),
+}
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class LazyGroup(click.Group):
+    """A click group that imports a command's module only when that command is looked up."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        """The names of all commands, without importing their modules."""
+        return sorted({*super().list_commands(ctx), *_COMMAND_MODULES})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        """The command ``cmd_name``, importing (and registering) the modules that define it on first use."""
+        if cmd_name not in self.commands and cmd_name in _COMMAND_MODULES:
+            for name in _COMMAND_MODULES[cmd_name]:
+                for command in importlib.import_module(name).COMMANDS:
+                    self.add_command(command)
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="mapcheck")
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
 @click.pass_context
@@ -49,17 +69,9 @@ def config_group() -> None:
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), help="A TOML file to overlay.")
 def config_show(config_path: str | None) -> None:
     """Print the effective configuration as TOML (defaults, overlaid with --config)."""
+    from mapcheck.config import Config
+
     click.echo(Config.load(config_path).to_toml(), nl=False)
-
-
-def _register() -> None:
-    for name in _COMMAND_MODULES:
-        module = importlib.import_module(name)
-        for command in module.COMMANDS:
-            cli.add_command(command)
-
-
-_register()
 
 
 def _debug_requested(args: Sequence[str]) -> bool:

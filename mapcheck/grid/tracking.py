@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from mapcheck.grid.spec import WorldGrid
 from mapcheck.logs.types import TrackedObjects
@@ -110,6 +109,8 @@ class LidarTracker:
         matched_t = np.zeros(n_t, bool)
         matched_d = np.zeros(n_d, bool)
         if n_t and n_d:
+            from scipy.optimize import linear_sum_assignment  # lazy: scipy.optimize takes ~0.8 s to import
+
             dist = np.linalg.norm(self.x[:, None, :2] - det.xy_m[None, :, :], axis=2)
             cost = np.where(dist <= p.gate_m, dist, 1e6)
             ti, di = linear_sum_assignment(cost)
