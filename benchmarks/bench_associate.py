@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mapcheck.associate import associate
+from mapcheck.detect.association import associate
+from mapcheck.detect.segments import extract_segments, mask_to_segments, merge_segments
 from mapcheck.grid.spec import GridSpec
-from mapcheck.lines import extract_segments, mask_to_segments, merge_segments
 
 
 def random_lines(rng: np.random.Generator, n: int, extent_m: float) -> np.ndarray:

@@ -5,7 +5,7 @@
 
 Per seed: a town of a style not used in training, drives with two passes, a stale map (moved / deleted /
 added lines) whose changes lie where the drives passed at least twice (the issue's protocol), `validate` at
-default settings, and a score against the truth (mapcheck.changes.score). Prints per seed
+default settings, and a score against the truth (mapcheck.evaluation.changes). Prints per seed
 and pooled: changes found, unchanged lines flagged, moved-offset error, and the real-time factor.
 """
 
@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mapcheck.changes.score import score_findings
+from mapcheck.evaluation.changes import score_findings
 from mapcheck.logs.replay import open_log
-from mapcheck.pipeline import LogInput
 from mapcheck.sim.drive import DriveConfig, simulate_drive
 from mapcheck.sim.stale import make_stale_map
 from mapcheck.sim.synth import simulate_world
-from mapcheck.validate import validate
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.run import validate
 
 
 def ego_trace(log: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,9 @@ The scene is a street canyon (buildings both sides, parked cars, paint) with thr
 from __future__ import annotations
 
 import os
+import sys
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))  # tests.grid.synthetic
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_v] = "1"
@@ -27,8 +30,8 @@ import numpy as np  # noqa: E402
 
 from mapcheck.geo import SE2  # noqa: E402
 from mapcheck.grid.fusion import Fuser  # noqa: E402
-from mapcheck.grid.synthetic import Box, Paint, make_frame, tracks_of  # noqa: E402
 from mapcheck.logs.types import PoseSample, SensorFrame  # noqa: E402
+from tests.grid.synthetic import Box, Paint, make_frame, tracks_of  # noqa: E402
 
 cv2.setNumThreads(1)
 NS = 1_000_000_000

@@ -1,6 +1,6 @@
 """Load time and peak memory of a ~60 MB Lanelet2 map (5,000 stop lines, 300k nodes with local_x/local_y/ele).
 
-    .venv/bin/python benchmarks/bench_map_load.py [--path /tmp/big.osm]
+    .venv/bin/python benchmarks/bench_map_load.py [--path build/mapcheck_big_map.osm]
 
 The map is generated on the first run (in a child process, so its memory does not count) and then loaded.
 """
@@ -31,10 +31,11 @@ b.write(Path({path!r}), local=True, ele=True)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--path", default="/tmp/mapcheck_big_map.osm")
+    ap.add_argument("--path", default="build/mapcheck_big_map.osm")
     args = ap.parse_args()
     path = Path(args.path)
     if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
         root = str(Path(__file__).resolve().parents[1])
         subprocess.run([sys.executable, "-c", GEN.format(root=root, path=str(path))], check=True)
     from mapcheck.hdmap import load_map

@@ -17,8 +17,9 @@ from pathlib import Path
 
 from mapcheck.config import Config
 from mapcheck.model.infer import Predictor
-from mapcheck.pipeline import LogInput, process_log
-from mapcheck.validate import INFER_BATCH
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import process_log
+from mapcheck.validate.run import INFER_BATCH
 
 
 def main() -> None:

@@ -1,11 +1,13 @@
 """Fusion cost of frames received from the replay process against the same frames prepared in-process.
 
-    .venv/bin/python benchmarks/bench_prefetch_frames.py [--log LOG] [--frames 200] [--raw-dtypes]
+    .venv/bin/python benchmarks/bench_prefetch_frames.py --log LOG [--frames 200] [--raw-dtypes]
 
 Collects the first N frames of LOG twice: through ``frames(prefetch=True, prepare=...)``, slowly enough that
 the child prepares them all, and in-process, then prepared locally. Times ``Fuser.update`` over each list,
-twice, interleaved. With ``--raw-dtypes`` the arrays from the child keep their unpickled dtype objects (the
-session-3 behaviour), which shows what numpy's ``ufunc.at`` costs on them. Figures are printed, not asserted.
+twice, interleaved. With ``--raw-dtypes`` the arrays from the child keep their unpickled dtype objects (what the
+replay process did before it canonicalized them), which shows what numpy's ``ufunc.at`` costs on them. LOG is any
+drive log, e.g. a town of ``tools/train_default.sh WORK sim``: ``WORK/towns/grid:13/drive1.mcap``. Figures are
+printed, not asserted.
 """
 
 from __future__ import annotations
@@ -35,9 +37,9 @@ def per_frame_ms(frames: list[SensorFrame]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--log", default="/work/train/d/towns/grid:13/drive1.mcap")
+    ap.add_argument("--log", required=True, help="a drive log, e.g. WORK/towns/grid:13/drive1.mcap")
     ap.add_argument("--frames", type=int, default=200)
-    ap.add_argument("--raw-dtypes", action="store_true", help="skip the dtype canonicalization (session 3)")
+    ap.add_argument("--raw-dtypes", action="store_true", help="skip the dtype canonicalization")
     a = ap.parse_args()
     if a.raw_dtypes:
         prefetch._Unpickler.find_class = pickle.Unpickler.find_class  # type: ignore[method-assign]

@@ -15,11 +15,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from mapcheck.pipeline import LogInput
 from mapcheck.sim.drive import DriveConfig, simulate_drive
 from mapcheck.sim.stale import make_stale_map
 from mapcheck.sim.synth import simulate_world
-from mapcheck.validate import validate
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.run import validate
 
 
 def main() -> None:

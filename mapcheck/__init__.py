@@ -1,5 +1,5 @@
 """mapcheck: validate HD-map stop lines against drive logs and report what changed."""
 
-__version__ = "0.1.0"
+__version__ = "0.7.0"
 
 __all__ = ["__version__"]

@@ -26,7 +26,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "local_crs": "",
         "tolerant": False,
         "implicit_from_lanelet_end": True,
-        "intersection_merge_m": 25.0,
+        "intersection_merge_m": 25.0,  # a stop line without junction topology joins the nearest within this (m)
     },
     "logs": {
         "preset": "auto",  # auto | mapcheck | autoware
@@ -63,7 +63,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "min_length_m": 1.0,
     },
     "associate": {
-        "angle_thresh_deg": 8.0,
+        "angle_thresh_deg": 8.0,  # Algorithm 1's angle limit in `evaluate` (the paper's); validate's evidence uses 15
         "search_margin_m": 6.0,
     },
     "validate": {
@@ -106,6 +106,7 @@ class Config:
 
     values: Mapping[str, Mapping[str, Any]]
     source: str = "defaults"
+    explicit: frozenset[tuple[str, str]] = frozenset()  # (section, key) set by a file or overrides, not defaults
 
     @classmethod
     def default(cls) -> Config:
@@ -135,7 +136,8 @@ class Config:
             _check(section, data, source)
             for key, value in data.items():
                 values[section][key] = float(value) if isinstance(DEFAULTS[section][key], float) else value
-        return Config(values, source)
+        explicit = self.explicit | {(s, k) for s, d in overrides.items() for k in d}
+        return Config(values, source, explicit)
 
     def get(self, section: str, key: str) -> Any:
         """One value; unknown names are a ConfigError."""

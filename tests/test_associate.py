@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapcheck.associate import associate, pair_geometry
+from mapcheck.detect.association import associate, pair_geometry
+from mapcheck.detect.segments import Segment, segments_to_array
 from mapcheck.errors import InputError
 from mapcheck.geo import SE2
-from mapcheck.lines import Segment, segments_to_array
 
 
 def seg(x0: float, y0: float, x1: float, y1: float, frame: str = "ego") -> Segment:
@@ -199,7 +199,7 @@ def test_vectorized_equals_reference_loop() -> None:
 
 
 def test_chunking_gives_the_same_result(monkeypatch: pytest.MonkeyPatch) -> None:
-    import mapcheck.associate as mod
+    import mapcheck.detect.association as mod
 
     rng = np.random.default_rng(3)
     gt = _random_lines(rng, 80) * 0.05

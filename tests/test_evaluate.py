@@ -8,19 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapcheck.detect.bins import BIN_EDGES_M, bin_index, segment_range_m
+from mapcheck.detect.segments import Segment, segments_to_array
 from mapcheck.errors import InputError
-from mapcheck.evaluate import (
-    BIN_EDGES_M,
-    PAPER_TABLES,
-    BinScores,
-    RangeBinnedMetrics,
-    bin_index,
-    dumps,
-    format_table,
-    paper_table,
-    segment_range_m,
-)
-from mapcheck.lines import Segment, segments_to_array
+from mapcheck.evaluation.metrics import BinScores, RangeBinnedMetrics, dumps, format_table
+from mapcheck.evaluation.paper import PAPER_TABLES, paper_table
 
 
 def across(x: float, half: float = 2.0, dx: float = 0.0) -> Segment:

@@ -7,10 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapcheck.errors import InputError
-from mapcheck.geo import SE2
-from mapcheck.grid.spec import GridSpec
-from mapcheck.lines import (
+from mapcheck.detect.segments import (
     Segment,
     angle_between_deg,
     extract_segments,
@@ -21,6 +18,9 @@ from mapcheck.lines import (
     segments_to_array,
     threshold_map,
 )
+from mapcheck.errors import InputError
+from mapcheck.geo import SE2
+from mapcheck.grid.spec import GridSpec
 
 SPEC = GridSpec()
 

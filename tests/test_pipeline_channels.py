@@ -9,9 +9,17 @@ import numpy as np
 
 from mapcheck.config import Config
 from mapcheck.grid.spec import GridSpec
-from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import ReplayStats, iter_predictions
 
 from .logs.helpers import write_log
+
+
+class _Meta:
+    path = Path("fake.safetensors")
+
+    def __init__(self, inference: dict[str, object]) -> None:
+        self.meta = {"inference": inference}
 
 
 class _MarkingsOnly:
@@ -23,6 +31,7 @@ class _MarkingsOnly:
 
     def __init__(self) -> None:
         self.seen: list[tuple[str, ...]] = []
+        self.checkpoint = _Meta({})
 
     def predict(self, grids: np.ndarray, channels: Sequence[str] | None = None) -> np.ndarray:
         assert channels is not None, "the grid's channel names must be passed"
@@ -38,11 +47,6 @@ def test_iter_predictions_passes_channel_names(tmp_path: Path) -> None:
     assert out and pred.seen and all("markings" in c for c in pred.seen)
 
 
-class _Meta:
-    def __init__(self, inference: dict[str, object]) -> None:
-        self.meta = {"inference": inference}
-
-
 class _Tuned:
     spec = GridSpec()
 
@@ -51,7 +55,7 @@ class _Tuned:
 
 
 def test_model_threshold_sources() -> None:
-    from mapcheck.pipeline import model_threshold
+    from mapcheck.validate.process import model_threshold
 
     cfg = Config.default()
     assert model_threshold(_Tuned({"threshold": 0.8}), cfg) == 0.8
@@ -69,6 +73,7 @@ class _Marks:
 
     spec = GridSpec()
     batch_size = 2
+    checkpoint = _Meta({})
 
     def predict(self, grids: np.ndarray, channels: Sequence[str] | None = None) -> np.ndarray:
         assert channels is not None

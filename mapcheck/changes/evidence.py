@@ -2,7 +2,7 @@
 
 Per frame, every map stop line inside the reliable field of view (all of it inside the grid and its closest
 point within ``max_range_m`` of the ego) is an *observation* in its range bin. Detections are associated to
-the observed lines with Algorithm 1 (``mapcheck.associate``) with a search margin wide enough to catch moved
+the observed lines with Algorithm 1 (``mapcheck.detect.association``) with a search margin wide enough to catch moved
 lines; a match records the signed perpendicular and along-line offsets and the signed angle. Detections
 left unmatched are kept as candidates for new lines. From the ego's trace (every sweep) it records where the
 ego drove over a map line in the line's direction and its lowest speed over the ``APPROACH_M`` before it.
@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.associate import associate
-from mapcheck.evaluate import BIN_EDGES_M, bin_index, segment_range_m
+from mapcheck.detect.association import associate
+from mapcheck.detect.bins import BIN_EDGES_M, bin_index, segment_range_m
+from mapcheck.detect.segments import Segment, segments_to_array
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap.model import HDMap
-from mapcheck.lines import Segment, segments_to_array
 from mapcheck.typing import FloatArray
 
 

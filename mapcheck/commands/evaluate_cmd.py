@@ -9,9 +9,8 @@ import click
 
 from mapcheck.config import Config
 from mapcheck.errors import InputError
-from mapcheck.hdmap import load_map
 from mapcheck.io import write_text_atomic
-from mapcheck.pipeline import expand_logs
+from mapcheck.validate.inputs import expand_logs
 
 
 @click.command("evaluate")
@@ -40,7 +39,8 @@ def evaluate_cmd(
     name: str,
 ) -> None:
     """Evaluate the model on logs whose map is true (simulated worlds, or a trusted map)."""
-    from mapcheck.evaluate_logs import EVAL_MAX_DIST_M, evaluate_logs, store_rates
+    from mapcheck.evaluation.logs import EVAL_MAX_DIST_M, evaluate_logs, store_rates
+    from mapcheck.hdmap import load_map
     from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
     from mapcheck.model.infer import Predictor
 
@@ -52,7 +52,13 @@ def evaluate_cmd(
     pairs = [(lg, loaded[maps[0] if len(maps) == 1 else maps[k]]) for k, lg in enumerate(inputs)]
     ckpt = default_checkpoint(model_path)
     predictor = Predictor(ckpt, threads=int(cfg.get("model", "threads")))
-    metrics, per_log = evaluate_logs(pairs, predictor, cfg, max_dist_m=max_dist_m or EVAL_MAX_DIST_M)
+    from mapcheck.grid.spec import grid_spec_for
+
+    grid_spec_for(cfg, predictor.spec)  # a config [grid] the checkpoint does not share is an error
+    metrics, per_log = evaluate_logs(
+        pairs, predictor, cfg, angle_thresh_deg=float(cfg.get("associate", "angle_thresh_deg")),
+        max_dist_m=max_dist_m or EVAL_MAX_DIST_M,
+    )
     doc = metrics.to_json(model=str(predictor.checkpoint.path), logs=per_log, max_dist_m=max_dist_m or EVAL_MAX_DIST_M)
     click.echo(metrics.format_table(name))
     if json_out:

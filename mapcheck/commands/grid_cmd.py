@@ -4,20 +4,22 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-import numpy as np
 
 from mapcheck.config import Config
 from mapcheck.errors import InputError
-from mapcheck.grid.at_time import fuse_log_at
-from mapcheck.grid.fusion import Fuser, GridFrame
-from mapcheck.typing import FloatArray
+
+if TYPE_CHECKING:
+    from mapcheck.grid.fusion import GridFrame
+    from mapcheck.typing import FloatArray
 
 
 def stop_lines_in_ego(hdmap: Any, frame: GridFrame) -> list[FloatArray]:
     """The map's stop lines (map frame) transformed into the grid's ego frame, those near the grid only."""
+    import numpy as np
+
     ego_T_map = frame.map_T_ego.inverse()
     reach = max(frame.spec.ahead_m, frame.spec.behind_m) + frame.spec.side_m
     out = []
@@ -40,6 +42,10 @@ def grid_command(
     logs: tuple[str, ...], time_s: float, map_path: str | None, out_path: str, config_path: str | None, quiet: bool
 ) -> None:
     """Fuse LOG (one log, possibly split into several files) up to --time and draw or save the grid."""
+    import numpy as np
+
+    from mapcheck.grid.at_time import fuse_log_at
+    from mapcheck.grid.fusion import Fuser
     from mapcheck.grid.render import save_npz, save_png
 
     suffix = Path(out_path).suffix.lower()

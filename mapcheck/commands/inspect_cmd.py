@@ -8,11 +8,12 @@ from typing import Any
 import click
 
 from mapcheck.config import Config
-from mapcheck.logs.replay import open_log
 
 
 def inspect_log(paths: list[str], config: Config) -> dict[str, Any]:
     """The facts ``mapcheck inspect`` prints, after running the replay's timing and pose checks."""
+    from mapcheck.logs.replay import open_log
+
     with open_log(paths, config) as replay:
         checks = replay.check()
         out = replay.summary()

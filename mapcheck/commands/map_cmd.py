@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from mapcheck.config import Config
-from mapcheck.hdmap import HDMap, load_map, write_geojson
+
+if TYPE_CHECKING:
+    from mapcheck.hdmap import HDMap
 
 
 def _load(map_path: str, config_path: str | None, origin: str | None, local_crs: str | None, tolerant: bool) -> HDMap:
+    from mapcheck.hdmap import load_map
+
     cfg = Config.load(config_path)
     return load_map(map_path, cfg, origin=origin, local_crs=local_crs, tolerant=tolerant or None)
 
@@ -117,6 +121,8 @@ def export(
     map_path: str, out_path: str, config_path: str | None, origin: str | None, local_crs: str | None, tolerant: bool
 ) -> None:
     """Write the map's stop lines as GeoJSON in WGS84."""
+    from mapcheck.hdmap import write_geojson
+
     hdmap = _load(map_path, config_path, origin, local_crs, tolerant)
     write_geojson(hdmap, out_path)
     click.echo(f"wrote {len(hdmap.stop_lines)} stop lines to {out_path}")

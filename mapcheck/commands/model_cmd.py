@@ -141,17 +141,11 @@ def explain_cmd(
     if not np.isfinite(time_s) or time_s < 0:
         raise InputError(f"--time must be a non-negative number of seconds, got {time_s}")
     config = Config.load(config_path)
-    fuser = Fuser(config=config)
-    predictor = Predictor(model_path, threads=int(config.get("model", "threads")), channels=None, spec=None)
-    frame, _ = fuse_log_at(list(logs), time_s, config, fuser)
-    if predictor.spec != frame.spec:
-        from mapcheck.errors import ModelError
+    from mapcheck.grid.spec import grid_spec_for
 
-        raise ModelError(
-            "the checkpoint's grid differs from the fused grid",
-            where=str(predictor.checkpoint.path),
-            hint="use the [grid] settings the checkpoint was trained with",
-        )
+    predictor = Predictor(model_path, threads=int(config.get("model", "threads")), channels=None, spec=None)
+    fuser = Fuser(grid_spec_for(config, predictor.spec), config=config)
+    frame, _ = fuse_log_at(list(logs), time_s, config, fuser)
     maps = explain(predictor, frame.grid, channels=frame.channels)
     render_explanation(frame.grid, frame.channels, maps, out_png, title=f"{Path(logs[0]).name} t={time_s:g} s")
     if not quiet:

@@ -9,7 +9,7 @@ import click
 
 from mapcheck.config import Config
 from mapcheck.errors import RunError
-from mapcheck.pipeline import expand_logs
+from mapcheck.validate.inputs import expand_logs
 
 COUNTED = ("moved", "missing", "new")
 
@@ -89,7 +89,7 @@ def validate_cmd(
     quiet: bool,
 ) -> None:
     """Validate MAP against drive logs (paths, globs, @list files; a+b joins split files) and write a report."""
-    from mapcheck.validate import default_out_dir, validate
+    from mapcheck.validate.run import default_out_dir, validate
 
     if workers < 1:
         raise RunError("--workers must be >= 1", hint="pass --workers 1 or more")
@@ -97,7 +97,7 @@ def validate_cmd(
     out = Path(out_dir) if out_dir else default_out_dir()
     res = validate(expand_logs(logs), map_path, out, model_path, cfg, workers, cache_dir, make_progress(quiet))
     if write_fixed_map:
-        from mapcheck.hdmap.fix import write_fixed_map as wfm
+        from mapcheck.report.fixed_map import write_fixed_map as wfm
 
         wfm(map_path, res.findings, out / "fixed_map.osm", res.hdmap)
     click.echo(findings_table(res.findings))
@@ -123,7 +123,7 @@ COMMANDS: list[click.Command] = [validate_cmd]
 @click.option("--model", "model_path", type=click.Path(), default=None, help="Checkpoint (default: packaged).")
 def demo_cmd(out_dir: str | None, work_dir: str | None, model_path: str | None) -> None:
     """Simulate a town, a stale map with known changes and drives; validate; compare with the truth."""
-    from mapcheck.demo import run_demo, score_table
+    from mapcheck.evaluation.demo import run_demo, score_table
 
     out = Path(out_dir) if out_dir else Path("reports") / "demo"
     work = Path(work_dir) if work_dir else out.parent / ".demo-work"

@@ -25,8 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from mapcheck.errors import InputError
-from mapcheck.lines import (
+from mapcheck.detect.segments import (
     Segment,
     angle_between_deg,
     mean_perp_distance,
@@ -34,6 +33,7 @@ from mapcheck.lines import (
     segment_frames,
     segments_to_array,
 )
+from mapcheck.errors import InputError
 from mapcheck.typing import BoolArray, FloatArray
 
 _CHUNK_PAIRS = 2_000_000  # pairs evaluated at once; bounds memory for large inputs

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.changes.decide import Finding
+from mapcheck.changes.findings import Finding
 from mapcheck.typing import FloatArray
 
 

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.changes.score import score_findings
 from mapcheck.config import Config
-from mapcheck.pipeline import LogInput
-from mapcheck.validate import ValidateResult, validate
+from mapcheck.evaluation.changes import score_findings
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.run import ValidateResult, validate
 
 
 @dataclass(frozen=True)

@@ -11,13 +11,15 @@ import numpy as np
 from shapely.geometry import LineString, box
 
 from mapcheck.config import Config
-from mapcheck.evaluate import RangeBinnedMetrics
+from mapcheck.detect.segments import Segment
+from mapcheck.evaluation.metrics import RangeBinnedMetrics
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import HDMap
 from mapcheck.io import write_text_atomic
-from mapcheck.lines import Segment
-from mapcheck.pipeline import LogInput, ReplayStats, iter_predictions
+from mapcheck.model.api import StopLinePredictor
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import ReplayStats, iter_predictions
 
 EVAL_MAX_DIST_M = 2.0  # a match farther than this is not the same line (the paper leaves it unbounded)
 
@@ -39,7 +41,7 @@ def gt_segments_ego(hdmap: HDMap, map_T_ego: SE2, spec: GridSpec, min_length_m: 
 
 def evaluate_logs(
     pairs: Sequence[tuple[LogInput, HDMap]],
-    predictor: Any,
+    predictor: StopLinePredictor,
     config: Config,
     angle_thresh_deg: float = 8.0,
     max_dist_m: float = EVAL_MAX_DIST_M,
@@ -64,5 +66,8 @@ def store_rates(checkpoint_json: Path, metrics: dict[str, Any]) -> None:
     """Write the measured per-bin metrics into a checkpoint's metadata (``metrics.range_bins``)."""
     meta = json.loads(checkpoint_json.read_text(encoding="utf-8"))
     meta.setdefault("metrics", {})["range_bins"] = metrics["bins"]
-    meta["metrics"]["evaluation_logs"] = metrics.get("logs", [])
+    # Maps by their last two path parts (town folder and file): a checkpoint names no machine paths.
+    meta["metrics"]["evaluation_logs"] = [
+        {**e, "map": "/".join(Path(str(e["map"])).parts[-2:])} if "map" in e else e for e in metrics.get("logs", [])
+    ]
     write_text_atomic(checkpoint_json, json.dumps(meta, indent=2, sort_keys=True) + "\n")

@@ -19,7 +19,7 @@ from mapcheck.geo import SE3
 from mapcheck.grid.accumulator import WorldLayers
 from mapcheck.grid.camera import CAMERA_LAYERS, SEMANTIC_CHANNELS, integrate_ground_layer, prepare_ground_layer
 from mapcheck.grid.lidar import LIDAR_LAYERS, LidarIntegrator, LidarParams
-from mapcheck.grid.spec import GridSpec, WorldGrid
+from mapcheck.grid.spec import GridSpec, WorldGrid, grid_spec_for
 from mapcheck.grid.tracking import LidarTracker, TrackerParams, cluster_obstacles
 from mapcheck.grid.traffic import TRAFFIC_LAYERS, TrafficHistory, TrafficParams
 from mapcheck.logs.types import SensorFrame, TrackedObjects
@@ -101,15 +101,8 @@ class FusionParams:
 
 
 def spec_from_config(config: Config | None) -> GridSpec:
-    """The GridSpec of a config's [grid] section (defaults when None)."""
-    if config is None:
-        return GridSpec()
-    return GridSpec(
-        resolution_m=float(config.get("grid", "resolution_m")),
-        ahead_m=float(config.get("grid", "ahead_m")),
-        behind_m=float(config.get("grid", "behind_m")),
-        side_m=float(config.get("grid", "side_m")),
-    )
+    """The GridSpec of a config's [grid] section (defaults when None): ``grid_spec_for`` without a checkpoint."""
+    return grid_spec_for(config)
 
 
 class Fuser:

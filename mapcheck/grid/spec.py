@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from mapcheck.config import Config
 from mapcheck.errors import ConfigError
 from mapcheck.typing import FloatArray, UInt8Array
 
@@ -205,3 +206,36 @@ class WorldGrid:
         s = 1.0 / self.resolution_m
         c = self.corner_m
         return np.array([[s, 0.0, -c[0] * s - 0.5], [0.0, s, -c[1] * s - 0.5], [0.0, 0.0, 1.0]])
+
+
+GEOMETRY_KEYS = ("resolution_m", "ahead_m", "behind_m", "side_m")
+
+
+def grid_spec_for(config: Config | None, checkpoint_spec: GridSpec | None = None) -> GridSpec:
+    """The grid of a run: the checkpoint's where one is used, else the config's ``[grid]`` geometry.
+
+    The one rule every command applies. A config that sets a ``[grid]`` geometry key the checkpoint does not
+    share is a ConfigError: the network only reads grids of the geometry it was trained on.
+    """
+    if checkpoint_spec is None:
+        if config is None:
+            return GridSpec()
+        return GridSpec(
+            resolution_m=float(config.get("grid", "resolution_m")),
+            ahead_m=float(config.get("grid", "ahead_m")),
+            behind_m=float(config.get("grid", "behind_m")),
+            side_m=float(config.get("grid", "side_m")),
+        )
+    if config is not None:
+        clash = [
+            f"{k} = {config.get('grid', k)} (checkpoint: {getattr(checkpoint_spec, k)})"
+            for k in GEOMETRY_KEYS
+            if ("grid", k) in config.explicit and float(config.get("grid", k)) != float(getattr(checkpoint_spec, k))
+        ]
+        if clash:
+            raise ConfigError(
+                f"config [grid] {', '.join(clash)} differs from the checkpoint's grid",
+                where=config.source,
+                hint="remove the [grid] geometry keys or use a checkpoint trained on that grid",
+            )
+    return checkpoint_spec

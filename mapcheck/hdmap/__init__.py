@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from mapcheck.config import Config
 from mapcheck.errors import InputNotFoundError, MapError
 from mapcheck.hdmap.geojson import load_geojson, stop_lines_feature_collection, write_geojson
+from mapcheck.hdmap.intersections import DEFAULT_MERGE_M, group_intersections
 from mapcheck.hdmap.lanelet2 import load_lanelet2
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Intersection, Lanelet, MapProblem, StopLine
 
@@ -25,7 +27,7 @@ __all__ = [
 
 def _sniff(path: Path) -> str:
     with path.open("rb") as fh:
-        head = fh.read(512).lstrip()
+        head = fh.read(512).removeprefix(b"\xef\xbb\xbf").lstrip()  # a UTF-8 BOM is allowed
     if head.startswith(b"{"):
         return "geojson"
     if head.startswith(b"<"):
@@ -62,6 +64,10 @@ def load_map(
         hdmap = load_lanelet2(p, org, crs, bool(cfg.get("map", "implicit_from_lanelet_end")))
     else:
         raise MapError("not a map: neither OSM XML nor GeoJSON", where=str(p), hint="pass a Lanelet2 .osm or .geojson")
+    merge_m = float(cfg.get("map", "intersection_merge_m"))
+    if merge_m != DEFAULT_MERGE_M:  # the readers group at the default distance
+        intersections, stop_lines = group_intersections(hdmap.stop_lines, hdmap.lanelets, merge_m)
+        hdmap = dataclasses.replace(hdmap, intersections=intersections, stop_lines=stop_lines)
     errors = [pr for pr in hdmap.problems if pr.severity == "error"]
     if errors and not tol:
         raise MapError(

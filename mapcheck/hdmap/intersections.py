@@ -34,8 +34,11 @@ class _UnionFind:
             self.parent[max(ra, rb)] = min(ra, rb)
 
 
+DEFAULT_MERGE_M = 25.0  # config [map] intersection_merge_m
+
+
 def group_intersections(
-    stop_lines: dict[int, StopLine], lanelets: dict[int, Lanelet], merge_m: float = 25.0
+    stop_lines: dict[int, StopLine], lanelets: dict[int, Lanelet], merge_m: float = DEFAULT_MERGE_M
 ) -> tuple[dict[str, Intersection], dict[int, StopLine]]:
     """Intersections and the stop lines with ``intersection_id`` set."""
     ids = sorted(stop_lines)

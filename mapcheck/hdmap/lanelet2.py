@@ -177,6 +177,7 @@ def _stopped_lanelets(
     return sorted(crossing) or sorted(ref_lanelets)
 
 
+# long: one pass over the parsed OSM document that builds the map's objects in dependency order
 def load_lanelet2(
     path: str | Path, origin: str = "", local_crs: str | None = None, implicit_from_lanelet_end: bool = True
 ) -> HDMap:

@@ -14,12 +14,13 @@ from mapcheck.errors import LogError
 from mapcheck.geo import SE3
 from mapcheck.logs import adapters
 from mapcheck.logs.issues import ReplayIssue
-from mapcheck.logs.pointcloud import decode_pointcloud2
+from mapcheck.logs.pointcloud import check_layout, decode_pointcloud2
+from mapcheck.logs.posefeed import PoseFeed
 from mapcheck.logs.poses import PoseTrack, TfTree
 from mapcheck.logs.types import GroundLayer, LidarSweep, SensorFrame, TrackedObjects
 
 if TYPE_CHECKING:
-    from mapcheck.logs.replay import LogReplay, _PoseFeed
+    from mapcheck.logs.source import ReplaySource
 
 _HIST_MAX = 64
 
@@ -29,18 +30,18 @@ class _Pending:
     log_ns: int
     stamp_ns: int
     msg: Any
+    stale: bool = False  # read before a clock reset: resolved at once, its poses will not come any more
 
 
 class _Framer:
-    def __init__(self, replay: LogReplay, decode: bool) -> None:
-        from mapcheck.logs.replay import _PoseFeed
+    def __init__(self, replay: ReplaySource, decode: bool) -> None:
 
         self.r = replay
         self.decode = decode
-        self.issues = replay._run_issues
+        self.issues = replay.run_issues
         self.tree = TfTree()
-        self.track: PoseTrack = replay._track()
-        self.feed: _PoseFeed = _PoseFeed(replay, self.tree, self.issues)
+        self.track: PoseTrack = replay.new_track()
+        self.feed: PoseFeed = PoseFeed(replay, self.tree, self.issues)
         self.lidar_topic = str(replay.roles.topic("lidar"))
         self.pending: deque[_Pending] = deque()
         self.tracks: deque[TrackedObjects] = deque(maxlen=_HIST_MAX)
@@ -52,7 +53,7 @@ class _Framer:
 
     # -- inputs -----------------------------------------------------------------------------------------------
     def lidar(self, src: Any, raw: Any, msgtype: str, log_ns: int, start: int | None, end: int | None) -> None:
-        msg = self.r._deser(src, raw, msgtype, self.lidar_topic, log_ns)
+        msg = self.r.deserialize(src, raw, msgtype, self.lidar_topic, log_ns)
         if msg is None:
             return
         stamp = adapters.stamp_ns(msg, log_ns)
@@ -62,6 +63,8 @@ class _Framer:
             if back > self.r.max_gap_ns:
                 self.issues.warn("clock_backwards", f"{self.lidar_topic}: clock went back {back / 1e9:.3f} s at "
                                  f"log time {log_ns / 1e9:.3f} s", topic=self.lidar_topic, stamp_ns=stamp)
+                for q in self.pending:  # sweeps of the old clock must not hold back those of the new one
+                    q.stale = True
             else:
                 self.issues.warn("out_of_order", f"{self.lidar_topic}: sweep stamp {stamp / 1e9:.3f} s is not "
                                  f"after {last / 1e9:.3f} s; skipped", topic=self.lidar_topic, stamp_ns=stamp,
@@ -77,7 +80,7 @@ class _Framer:
 
     def other(self, role: str, msg: Any, msgtype: str, log_ns: int) -> None:
         if role in ("pose", "tf", "tf_static"):
-            self.r._pose_step(role, msg, msgtype, log_ns, self.tree, self.feed, self.track)
+            self.r.pose_step(role, msg, msgtype, log_ns, self.tree, self.feed, self.track)
             return
         try:
             if role == "tracks":
@@ -125,19 +128,23 @@ class _Framer:
 
     def resolve(self, p: _Pending) -> SensorFrame | None:
         T, kind, why = self.track.interpolate(p.stamp_ns)
-        self.track.trim_before(p.stamp_ns)
-        if T is None:
+        if T is None:  # no trim here: a sweep of the old clock after a reset would drop the new clock's poses
             self.issues.add(ReplayIssue(str(kind), "warning", f"{why}; sweep skipped", topic=self.lidar_topic,
                                         stamp_ns=p.stamp_ns, skipped_frames=1))
             return None
-        if self.decode:
-            try:
+        self.track.trim_before(p.stamp_ns)
+        sweep: LidarSweep | None = None
+        try:
+            if self.decode:
                 sweep = decode_pointcloud2(p.msg, p.stamp_ns)
-            except LogError as exc:
-                self.issues.add(ReplayIssue("decode_error", "warning", f"{self.lidar_topic}: sweep at "
-                                            f"{p.stamp_ns / 1e9:.3f} s: {exc.message}; skipped",
-                                            topic=self.lidar_topic, stamp_ns=p.stamp_ns, skipped_frames=1))
-                return None
+            else:
+                check_layout(p.msg)  # fields and sizes only, so a check names what decoding would fail on
+        except LogError as exc:
+            self.issues.add(ReplayIssue("decode_error", "warning", f"{self.lidar_topic}: sweep at "
+                                        f"{p.stamp_ns / 1e9:.3f} s: {exc.message}; skipped",
+                                        topic=self.lidar_topic, stamp_ns=p.stamp_ns, skipped_frames=1))
+            return None
+        if sweep is not None:
             if sweep.n_points == 0:
                 self.issues.add(ReplayIssue("empty_sweep", "warning", f"{self.lidar_topic}: sweep at "
                                             f"{p.stamp_ns / 1e9:.3f} s has no finite points; skipped",
@@ -162,7 +169,8 @@ class _Framer:
         while self.pending:
             p = self.pending[0]
             newest = self.track.newest_ns
-            if not ((newest is not None and newest > p.stamp_ns) or now_log_ns - p.log_ns > self.r.lookahead_ns):
+            waited = now_log_ns - p.log_ns > self.r.lookahead_ns
+            if not (p.stale or waited or (newest is not None and newest > p.stamp_ns)):
                 return
             self.pending.popleft()
             frame = self.resolve(p)
@@ -178,7 +186,7 @@ class _Framer:
                 yield frame
 
 
-def run_frames(replay: LogReplay, start_ns: int | None, end_ns: int | None, decode: bool) -> Iterator[SensorFrame]:
+def run_frames(replay: ReplaySource, start_ns: int | None, end_ns: int | None, decode: bool) -> Iterator[SensorFrame]:
     """The frame loop (see module doc); ``decode=False`` skips cloud decoding (frames carry empty sweeps)."""
     f = _Framer(replay, decode)
     roles = ["lidar", "pose", "tracks", "markings", "semantics"]
@@ -186,7 +194,7 @@ def run_frames(replay: LogReplay, start_ns: int | None, end_ns: int | None, deco
     # log time and header stamps can differ (clock offsets): start reading a margin early, never late
     start_log = None if start_ns is None else start_ns - 4 * (replay.lookahead_ns + replay.max_gap_ns)
     peak_pending = peak_poses = 0
-    for role, msg, msgtype, log_ns in replay._stream(roles, start_log):
+    for role, msg, msgtype, log_ns in replay.stream(roles, start_log):
         if role == "lidar":
             src, raw = msg
             f.lidar(src, raw, msgtype, log_ns, start_ns, end_ns)

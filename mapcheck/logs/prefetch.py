@@ -1,7 +1,7 @@
 """Replay in a second process: reading, deserializing and decoding overlap with fusion on another core.
 
 ``prefetch_frames(replay, ...)`` forks a child that opens the same log with the same config and runs
-``LogReplay.frames``; each SensorFrame is pickled with out-of-band buffers (protocol 5) into a slot of a shared
+``ReplaySource.frames``; each SensorFrame is pickled with out-of-band buffers (protocol 5) into a slot of a shared
 memory ring, so the arrays cross with one copy out on the parent's side; camera layers repeated across frames
 (the latest layer rides along with every sweep) cross once and are looked up by (name, stamp) after that.
 The frames, their order and the run's issues are exactly those of the in-process replay.
@@ -28,7 +28,7 @@ from mapcheck.logs.types import GroundLayer, SensorFrame
 if TYPE_CHECKING:
     from multiprocessing.connection import Connection
 
-    from mapcheck.logs.replay import LogReplay
+    from mapcheck.logs.source import ReplaySource
 
 N_SLOTS = 4
 SLOT_BYTES = 12 << 20  # a 128-beam sweep (230k points) with two new camera layers is ~6 MB
@@ -133,23 +133,21 @@ def _send(conn: Connection, msg: tuple[Any, ...]) -> None:
 Prepare = Callable[[SensorFrame], SensorFrame]
 
 
-def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
+def _child(parent: ReplaySource, start_ns: int | None, end_ns: int | None, conn: Connection, shm_name: str,
            free: Any, prepare: Prepare | None) -> None:
     """Child process: replay each frame into the next free slot, then send the run's issues.
 
     A frame is ``prepare``d here when the parent was behind at the previous slot (at most one slot was free): the
     work goes to whichever process has time, and the rest arrive unprepared for the consumer to do it.
     """
-    from mapcheck.logs.replay import LogReplay
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops this process itself
     parent_pid = os.getppid()
     shm = SharedMemory(name=shm_name)
     ring = _buf(shm)
-    replay: LogReplay | None = None
+    replay: ReplaySource | None = None
     try:
         # Its own files: descriptors (and SQLite connections) inherited through fork must not be shared.
-        replay = LogReplay(parent.paths, parent.config, parent.map_frame)
+        replay = parent.reopen()
         sent: set[tuple[str, int]] = set()
         slot = 0
         behind = True
@@ -183,7 +181,7 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
                 slot = (slot + 1) % N_SLOTS
             else:  # an oversized frame goes through the pipe
                 conn.send(("inline", head.getvalue(), [bytes(r) for r in raws]))
-        conn.send(("end", pickle.dumps((replay._run_issues, replay.stats, replay.map_frame))))
+        conn.send(("end", pickle.dumps((replay.run_issues, replay.stats, replay.map_frame))))
     except MapcheckError as exc:
         _send(conn, ("error", type(exc).__name__, exc.what, exc.where, exc.hint))
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
@@ -196,7 +194,7 @@ def _child(parent: LogReplay, start_ns: int | None, end_ns: int | None, conn: Co
         conn.close()
 
 
-def prefetch_frames(replay: LogReplay, start_ns: int | None = None, end_ns: int | None = None,
+def prefetch_frames(replay: ReplaySource, start_ns: int | None = None, end_ns: int | None = None,
                     prepare: Prepare | None = None) -> Iterator[SensorFrame]:
     """``replay.frames(start_ns, end_ns)`` with the replay in a forked child; the run's issues land in ``replay``.
 
@@ -230,7 +228,7 @@ def prefetch_frames(replay: LogReplay, start_ns: int | None = None, end_ns: int 
                                hint="rerun with [logs] prefetch = false to replay in-process") from None
             kind = msg[0]
             if kind == "end":  # the state a run leaves on the replay: issues, buffer peaks, a GNSS map frame
-                replay._run_issues, replay.stats, replay.map_frame = pickle.loads(msg[1])
+                replay.run_issues, replay.stats, replay.map_frame = pickle.loads(msg[1])
                 return
             if kind == "error":
                 cls = getattr(errors, msg[1], errors.RunError)

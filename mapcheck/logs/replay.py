@@ -19,12 +19,14 @@ from typing import Any
 from mapcheck.config import Config
 from mapcheck.errors import ConfigError, LogError
 from mapcheck.geo import SE3, MapFrame
-from mapcheck.logs import adapters
+from mapcheck.logs import adapters, framing
+from mapcheck.logs import prefetch as pf
 from mapcheck.logs.issues import IssueLog, ReplayIssue
 from mapcheck.logs.pointcloud import decode_pointcloud2
-from mapcheck.logs.poses import GnssPoser, PoseTrack, TfTree
+from mapcheck.logs.posefeed import PoseFeed
+from mapcheck.logs.poses import PoseTrack, TfTree
 from mapcheck.logs.reader import Source, merged_messages, open_sources
-from mapcheck.logs.roles import AUTOWARE_TRACKS, NAVSATFIX, POSE_KINDS, TF_STATIC_TOPIC, TF_TOPIC, Roles, resolve_roles
+from mapcheck.logs.roles import AUTOWARE_TRACKS, POSE_KINDS, TF_STATIC_TOPIC, TF_TOPIC, Roles, resolve_roles
 from mapcheck.logs.types import GroundLayer, LidarSweep, PoseSample, SensorFrame, TrackedObjects
 
 
@@ -44,53 +46,6 @@ def parse_extrinsic(text: str) -> SE3 | None:
     return SE3(R, [x, y, z])  # type: ignore[arg-type]
 
 
-class _PoseFeed:
-    """Turns pose-role messages (Odometry, PoseStamped, /tf chain, NavSatFix) into PoseSamples."""
-
-    def __init__(self, replay: LogReplay, tree: TfTree, issues: IssueLog) -> None:
-        self.kind = replay.pose_kind
-        self.topic = replay.roles.topic("pose")
-        self.map_frame, self.base_frame = replay.map_frame_id, replay.base_frame_id
-        self.tree, self.issues = tree, issues
-        self.gnss = GnssPoser(replay.map_frame) if self.kind == "gnss" else None
-        self.replay = replay
-        self._warned_frame = False
-
-    def _frame_warning(self, frame_id: str) -> None:
-        if frame_id and frame_id != self.map_frame and not self._warned_frame:
-            self._warned_frame = True
-            self.issues.add(ReplayIssue("pose_frame", "info", f"{self.topic}: poses are in frame {frame_id!r}, "
-                                        f"not {self.map_frame!r}; used as the map frame", topic=self.topic))
-
-    def feed(self, msg: Any, msgtype: str, log_ns: int) -> list[PoseSample]:
-        if self.kind in ("odometry", "pose"):
-            sample, frame_id, _ = adapters.pose_sample(msg, msgtype, log_ns)
-            self._frame_warning(frame_id)
-            return [sample]
-        if self.kind == "gnss":
-            assert self.gnss is not None
-            out = self.gnss.add(adapters.gnss_fix(msg, log_ns))
-            if self.replay.map_frame is None:
-                self.replay.map_frame = self.gnss.map_frame
-            return out
-        return []
-
-    def tf_update(self, child: str, stamp_ns: int) -> list[PoseSample]:
-        if self.kind != "tf" or child != self.base_frame:
-            return []
-        T = self.tree.chain(self.map_frame, self.base_frame)
-        if T is None:
-            root = self.tree.path_frames(self.base_frame)[-1]
-            if root == self.base_frame:
-                return []
-            self._frame_warning(root)
-            T = self.tree.chain(root, self.base_frame)
-        return [] if T is None else [PoseSample(stamp_ns, T, "tf")]
-
-    def flush(self) -> list[PoseSample]:
-        return self.gnss.flush() if self.gnss is not None else []
-
-
 class LogReplay:
     """A drive log opened for replay (use as a context manager or call ``close``)."""
 
@@ -107,7 +62,7 @@ class LogReplay:
         self.config_extrinsic = parse_extrinsic(str(g("logs", "lidar_extrinsic")))
         self.map_frame = map_frame
         self._open_issues = IssueLog()
-        self._run_issues = IssueLog()
+        self.run_issues = IssueLog()
         self.stats: dict[str, int] = {}  # buffer peaks of the last frames() run: pending_sweeps, pose_samples
         self.sources: list[Source] = open_sources(paths, self._open_issues)
         self.paths = [s.path for s in self.sources]
@@ -135,7 +90,7 @@ class LogReplay:
     @property
     def issues(self) -> list[ReplayIssue]:
         """Issues found on opening and in the last ``frames``/``iter_poses``/``check`` run."""
-        return self._open_issues.items + self._run_issues.items
+        return self._open_issues.items + self.run_issues.items
 
     @property
     def duration_s(self) -> float:
@@ -153,11 +108,12 @@ class LogReplay:
         for s in self.sources:
             s.close()
 
-    def _deser(self, src: Source, raw: Any, msgtype: str, topic: str, log_ns: int) -> Any:
+    def deserialize(self, src: Source, raw: Any, msgtype: str, topic: str, log_ns: int) -> Any:
+        """A raw message decoded, or None (with a ``decode_error`` issue) when it cannot be."""
         try:
             return src.deserialize(raw, msgtype)
         except Exception as exc:  # noqa: BLE001 - one bad message must not end the replay
-            self._run_issues.add(ReplayIssue("decode_error", "warning", f"{topic}: message at log time "
+            self.run_issues.add(ReplayIssue("decode_error", "warning", f"{topic}: message at log time "
                                              f"{log_ns / 1e9:.3f} s cannot be deserialized ({exc})", topic=topic,
                                              stamp_ns=log_ns, source=str(src.path)))
             return None
@@ -166,7 +122,7 @@ class LogReplay:
     def _need_pose(self) -> None:
         self.roles.require("pose", self.where)
 
-    def _stream(self, roles: Sequence[str], start_log_ns: int | None = None) -> Iterator[tuple[str, Any, str, int]]:
+    def stream(self, roles: Sequence[str], start_log_ns: int | None = None) -> Iterator[tuple[str, Any, str, int]]:
         """(role, message, msgtype, log_ns) for the given roles plus tf/tf_static, from ``start_log_ns`` on."""
         topic_role: dict[str, str] = {}
         for role in roles:
@@ -180,23 +136,23 @@ class LogReplay:
                 topic_role.setdefault(t, role)
         static = {TF_STATIC_TOPIC} if start_log_ns is not None and TF_STATIC_TOPIC in topic_role else set()
         if static:  # latched extrinsics are read from the start, everything else from start_log_ns
-            for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, static, self._run_issues):
-                msg = self._deser(src, raw, msgtype, topic, log_ns)
+            for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, static, self.run_issues):
+                msg = self.deserialize(src, raw, msgtype, topic, log_ns)
                 if msg is not None:
                     yield "tf_static", msg, msgtype, log_ns
         wanted = set(topic_role) - static
-        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, wanted, self._run_issues, start_log_ns):
+        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, wanted, self.run_issues, start_log_ns):
             role = topic_role[topic]
             if role == "tf" and not self.dynamic_tf_needed:
                 continue
             if role == "lidar":
                 yield role, (src, raw), msgtype, log_ns  # deserialized lazily by the caller
                 continue
-            msg = self._deser(src, raw, msgtype, topic, log_ns)
+            msg = self.deserialize(src, raw, msgtype, topic, log_ns)
             if msg is not None:
                 yield role, msg, msgtype, log_ns
 
-    def _pose_step(self, role: str, msg: Any, msgtype: str, log_ns: int, tree: TfTree, feed: _PoseFeed,
+    def pose_step(self, role: str, msg: Any, msgtype: str, log_ns: int, tree: TfTree, feed: PoseFeed,
                    track: PoseTrack) -> list[PoseSample]:
         """Handle a pose/tf message; returns the samples the track accepted."""
         samples: list[PoseSample] = []
@@ -210,27 +166,28 @@ class LogReplay:
             elif role == "pose":
                 samples = feed.feed(msg, msgtype, log_ns)
         except Exception as exc:  # noqa: BLE001 - GeoError, bad fields: drop the sample
-            self._run_issues.warn("invalid_pose", f"{self.roles.topic('pose')}: pose at log time "
+            self.run_issues.warn("invalid_pose", f"{self.roles.topic('pose')}: pose at log time "
                                   f"{log_ns / 1e9:.3f} s dropped ({exc})", topic=self.roles.topic("pose"))
             return []
         return [s for s in samples if track.add(s)]
 
-    def _track(self) -> PoseTrack:
+    def new_track(self) -> PoseTrack:
+        """A pose track with the log's gap and jump limits, reporting into this run's issues."""
         window = max(10 * 10**9, 4 * self.lookahead_ns, 4 * self.max_gap_ns)
-        return PoseTrack(self.max_gap_ns, self.max_jump_m, window, self._run_issues, self.roles.topic("pose") or "")
+        return PoseTrack(self.max_gap_ns, self.max_jump_m, window, self.run_issues, self.roles.topic("pose") or "")
 
     def iter_poses(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[PoseSample]:
         """Every accepted pose sample (map_T_base) in stamp order; works on logs without lidar."""
         self._need_pose()
-        self._run_issues = IssueLog()
+        self.run_issues = IssueLog()
         if self.pose_kind == "gnss":
-            self._run_issues.add(ReplayIssue("gnss_pose", "info", "poses come from GNSS fixes (heading from motion)",
+            self.run_issues.add(ReplayIssue("gnss_pose", "info", "poses come from GNSS fixes (heading from motion)",
                                              topic=self.roles.topic("pose")))
-        tree, track = TfTree(), self._track()
-        feed = _PoseFeed(self, tree, self._run_issues)
+        tree, track = TfTree(), self.new_track()
+        feed = PoseFeed(self, tree, self.run_issues)
         lo, hi = start_ns if start_ns is not None else -(2**63), end_ns if end_ns is not None else 2**63
-        for role, msg, msgtype, log_ns in self._stream(["pose"]):
-            for s in self._pose_step(role, msg, msgtype, log_ns, tree, feed, track):
+        for role, msg, msgtype, log_ns in self.stream(["pose"]):
+            for s in self.pose_step(role, msg, msgtype, log_ns, tree, feed, track):
                 if lo <= s.stamp_ns <= hi:
                     yield s
         for s in feed.flush():
@@ -241,9 +198,9 @@ class LogReplay:
     def sweeps(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[LidarSweep]:
         """Decoded lidar sweeps with no pose alignment (for inspection and benchmarks)."""
         lidar = self.roles.require("lidar", self.where)
-        self._run_issues = IssueLog()
-        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, {str(lidar.topic)}, self._run_issues):
-            msg = self._deser(src, raw, msgtype, topic, log_ns)
+        self.run_issues = IssueLog()
+        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, {str(lidar.topic)}, self.run_issues):
+            msg = self.deserialize(src, raw, msgtype, topic, log_ns)
             if msg is None:
                 continue
             stamp = adapters.stamp_ns(msg, log_ns)
@@ -252,7 +209,7 @@ class LogReplay:
             try:
                 yield decode_pointcloud2(msg, stamp)
             except LogError as exc:
-                self._run_issues.warn("decode_error", f"{topic}: sweep at {stamp / 1e9:.3f} s: {exc.message}",
+                self.run_issues.warn("decode_error", f"{topic}: sweep at {stamp / 1e9:.3f} s: {exc.message}",
                                       topic=topic, stamp_ns=stamp, skipped_frames=1)
 
     def frames(self, start_ns: int | None = None, end_ns: int | None = None,
@@ -265,33 +222,28 @@ class LogReplay:
         consumer's stateless per-frame work (e.g. ``Fuser.prepare_frame``): that process runs it on the frames
         it sends while the consumer is behind, and the consumer does it for the rest (in-process, for all).
         """
-        from mapcheck.logs import prefetch as pf
-        from mapcheck.logs.framing import run_frames
-
         self.roles.require("lidar", self.where)
         self._need_pose()
-        self._run_issues = IssueLog()
+        self.run_issues = IssueLog()
         if prefetch is None:
             prefetch = bool(self.config.get("logs", "prefetch"))
         if prefetch and pf.available():
             yield from pf.prefetch_frames(self, start_ns, end_ns, prepare)
             return
         self.dynamic_tf_needed = True
-        yield from run_frames(self, start_ns, end_ns, decode=True)
+        yield from framing.run_frames(self, start_ns, end_ns, decode=True)
 
     def check(self) -> dict[str, int]:
         """Run the timing and pose checks of ``frames`` without decoding clouds; counts of usable/skipped sweeps."""
-        from mapcheck.logs.framing import run_frames
-
-        self._run_issues = IssueLog()
+        self.run_issues = IssueLog()
         if self.roles.topic("lidar") is None:
             n = sum(1 for _ in self.iter_poses()) if self.roles.topic("pose") else 0
             return {"frames": 0, "skipped": 0, "poses": n}
         if self.roles.topic("pose") is None:
             return {"frames": 0, "skipped": self.counts.get(str(self.roles.topic("lidar")), 0), "poses": 0}
         self.dynamic_tf_needed = True
-        n = sum(1 for _ in run_frames(self, None, None, decode=False))
-        return {"frames": n, "skipped": self._run_issues.skipped_frames, "poses": -1}
+        n = sum(1 for _ in framing.run_frames(self, None, None, decode=False))
+        return {"frames": n, "skipped": self.run_issues.skipped_frames, "poses": -1}
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready facts: files, topics (type, count, rate), duration, roles chosen and issues."""
@@ -309,7 +261,7 @@ class LogReplay:
             "roles": self.roles.to_dict(),
             "pose_source": self.pose_kind,
             "issues": [i.to_dict() for i in self.issues],
-            "issue_counts": {**self._open_issues.summary()["counts"], **self._run_issues.summary()["counts"]},
+            "issue_counts": {**self._open_issues.summary()["counts"], **self.run_issues.summary()["counts"]},
         }
 
     # ---- helpers used by framing ---------------------------------------------------------------------------
@@ -323,10 +275,9 @@ class LogReplay:
         """A ground-layer message -> GroundLayer."""
         return adapters.ground_layer(msg, name, log_ns)
 
-    @property
-    def gnss_is_pose(self) -> bool:
-        """True when poses come from NavSatFix."""
-        return self.roles.choices["pose"].msgtype == NAVSATFIX
+    def reopen(self) -> LogReplay:
+        """The same log opened again, with files of its own (for a forked replay process)."""
+        return LogReplay(self.paths, self.config, self.map_frame)
 
 
 def open_log(paths: str | Path | Sequence[str | Path], config: Config | None = None,

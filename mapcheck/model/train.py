@@ -21,17 +21,24 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
-from torch.utils.data import DataLoader
 
 from mapcheck.errors import ConfigError, InputNotFoundError, ModelError
-from mapcheck.grid.spec import GridSpec
-from mapcheck.io import atomic_path, write_text_atomic
+from mapcheck.io import write_text_atomic
 from mapcheck.model.augment import AugmentConfig
-from mapcheck.model.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
+from mapcheck.model.checkpoint import checkpoint_paths, save_checkpoint
 from mapcheck.model.dataset import SampleDataset, open_dataset, split_samples
-from mapcheck.model.loss import LossWeights, foreground_probability, joint_loss
+from mapcheck.model.loss import LossWeights, joint_loss
+from mapcheck.model.shards import Manifest
 from mapcheck.model.targets import TargetConfig
+from mapcheck.model.train_steps import (
+    batch_loader,
+    batches_of,
+    init_weights,
+    load_resume,
+    pixel_scores,
+    resume_path,
+    save_resume,
+)
 from mapcheck.model.unet import ModelConfig, StopLineUNet, check_input_size, model_config, parse_heads
 
 
@@ -155,109 +162,9 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def resume_path(out_ckpt: str | Path) -> Path:
-    """The side file holding last weights and optimizer state."""
-    w, _ = checkpoint_paths(out_ckpt)
-    return w.with_name(w.name.replace(".safetensors", ".resume.safetensors"))
 
-
-def _save_resume(path: Path, model: StopLineUNet, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
-    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    osd = opt.state_dict()
-    scalars: dict[str, Any] = {}
-    for pid, st in osd["state"].items():
-        for name, val in st.items():
-            if isinstance(val, torch.Tensor):
-                tensors[f"optim.{pid}.{name}"] = val.detach().cpu().contiguous()
-            else:
-                scalars[f"{pid}.{name}"] = val
-    meta = {**state, "param_groups": osd["param_groups"], "optim_scalars": scalars}
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"mapcheck_resume": json.dumps(meta)})
-
-
-def _load_resume(path: Path, model: StopLineUNet, opt: torch.optim.Optimizer) -> dict[str, Any]:
-    with safe_open(str(path), framework="pt") as f:
-        meta: dict[str, Any] = json.loads((f.metadata() or {})["mapcheck_resume"])
-        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
-    state: dict[int, dict[str, Any]] = {}
-    for k, v in tensors.items():
-        if k.startswith("optim."):
-            _, pid, name = k.split(".", 2)
-            state.setdefault(int(pid), {})[name] = v
-    for k, val in meta.pop("optim_scalars").items():
-        pid, name = k.split(".", 1)
-        state.setdefault(int(pid), {})[name] = val
-    opt.load_state_dict({"state": state, "param_groups": meta.pop("param_groups")})
-    return meta
-
-
-def _init_weights(
-    model: StopLineUNet, path: str, channels: Sequence[str], spec: GridSpec, mcfg: ModelConfig
-) -> None:
-    """Copy a checkpoint's weights into ``model``; refuse one of another model, channel set or grid."""
-    ck = load_checkpoint(path, channels=channels, spec=spec)
-    if ck.cfg != mcfg:
-        raise ModelError(
-            f"init_from checkpoint has another network ({ck.cfg.to_dict()} vs {mcfg.to_dict()})",
-            where=str(ck.path),
-            hint="set [train] model/heads/base_width/depth/norm to the checkpoint's or drop init_from",
-        )
-    model.load_state_dict(ck.model.state_dict(), strict=True)
-
-
-def _batches(order: Sequence[int], batch_size: int) -> list[list[int]]:
-    return [list(order[i : i + batch_size]) for i in range(0, len(order), batch_size)]
-
-
-def _collate(
-    ds: SampleDataset, idx: Sequence[int], device: torch.device, channels_last: bool
-) -> dict[str, torch.Tensor]:
-    items = [ds[i] for i in idx]
-    out = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
-    if channels_last:
-        out["x"] = out["x"].contiguous(memory_format=torch.channels_last)
-    return out
-
-
-def _loader(
-    ds: SampleDataset, batches: list[list[int]], workers: int, device: torch.device, channels_last: bool
-) -> Iterator[dict[str, torch.Tensor]]:
-    """Batches in order; with ``workers`` > 0 loaded by a torch DataLoader in worker processes (same samples)."""
-    if workers <= 0:
-        for idx in batches:
-            yield _collate(ds, idx, device, channels_last)
-        return
-    loader = DataLoader(ds, batch_sampler=batches, num_workers=workers, prefetch_factor=2)
-    for b in loader:
-        out = {k: v.to(device) for k, v in b.items()}
-        if channels_last:
-            out["x"] = out["x"].contiguous(memory_format=torch.channels_last)
-        yield out
-
-
-@torch.inference_mode()
-def pixel_scores(
-    model: StopLineUNet, ds: SampleDataset, batch_size: int, threshold: float, device: torch.device, channels_last: bool
-) -> dict[str, float]:
-    """Pixel precision, recall and F1 of the segmentation head over a dataset (full grids, no augmentation)."""
-    was_training = model.training
-    model.eval()
-    tp = fp = fn = 0
-    for idx in _batches(range(len(ds)), batch_size):
-        b = _collate(ds, idx, device, channels_last)
-        pred = foreground_probability(model(b["x"], heads=("seg",))["seg"]) >= threshold
-        gt = b["mask"] > 0
-        tp += int((pred & gt).sum())
-        fp += int((pred & ~gt).sum())
-        fn += int((~pred & gt).sum())
-    model.train(was_training)
-    p = tp / (tp + fp) if tp + fp else 0.0
-    r = tp / (tp + fn) if tp + fn else 0.0
-    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0}
-
-
+# long: one run's state (model, optimiser, resume file, best epoch) is threaded through this loop; the steps are
+# in _train_epoch and model/train_steps.py
 def train(
     dataset_dir: str | Path,
     out_ckpt: str | Path,
@@ -286,43 +193,26 @@ def train(
     mcfg = c.model_cfg()
     spec = manifest.spec
     check_input_size(spec.height, spec.width, mcfg.multiple)
-    crop = None if c.crop_hw in ((0, 0), (spec.height, spec.width)) else c.crop_hw
-    if crop is not None:
-        check_input_size(crop[0], crop[1], mcfg.multiple)
     tcfg = TargetConfig(c.d_thresh, c.dir_norm)
-    groups_info = manifest.info.get("channel_groups")
-    groups = tuple(tuple(v) for v in groups_info.values()) if isinstance(groups_info, dict) else None
-    aug = AugmentConfig(c.rotate_prob, c.max_rotate_deg, c.channel_dropout_p, groups)
-    train_ds = SampleDataset(
-        manifest, train_idx, targets=tcfg, augment=aug, crop_hw=crop, channels=channels, seed=c.seed,
-        targets_in_crop=c.targets_in_crop,
-    )
-    val_ds = SampleDataset(manifest, val_idx, targets=tcfg, channels=channels, seed=c.seed)
+    train_ds, val_ds = _datasets(c, manifest, train_idx, val_idx, channels, tcfg, mcfg.multiple)
     weights = LossWeights.from_fraction(manifest.foreground_fraction(train_idx), c.lambda_dist, c.lambda_dir)
     model = StopLineUNet(len(channels), mcfg).to(device)
     if channels_last:
         model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     init_seg_bias(model, manifest.foreground_fraction(train_idx), weights)
     if c.init_from:
-        _init_weights(model, c.init_from, channels, spec, mcfg)
+        init_weights(model, c.init_from, channels, spec, mcfg)
         say(f"starting from the weights of {c.init_from}")
     opt = torch.optim.Adam(model.parameters(), lr=c.lr, weight_decay=c.weight_decay)
     rpath = resume_path(out_ckpt)
     state: dict[str, Any] = {"epoch": 0, "history": [], "best_f1": -1.0, "best_epoch": 0}
     identity = {"model": mcfg.to_dict(), "channels": list(channels), "train_idx": len(train_idx), "seed": c.seed}
     if resume and rpath.is_file():
-        with safe_open(str(rpath), framework="pt") as f:
-            stored = json.loads((f.metadata() or {}).get("mapcheck_resume", "{}")).get("identity")
-        if stored != identity:
-            raise ModelError(
-                "the resume file belongs to another model, channel set, split or seed",
-                where=str(rpath),
-                hint="delete it to start afresh or use the settings it was made with",
-            )
-        state = _load_resume(rpath, model, opt)
+        _check_resume_identity(rpath, identity)
+        state = load_resume(rpath, model, opt)
         say(f"resuming after epoch {state['epoch']}")
     data_summary = {
-        "dataset": str(dataset_dir),
+        "dataset": Path(dataset_dir).name,  # the folder name: no machine path in a shipped checkpoint
         "train": manifest.summary(train_idx),
         "val": manifest.summary(val_idx),
         "split_by": c.split_by,
@@ -346,23 +236,11 @@ def train(
         t0 = time.perf_counter()
         train_ds.set_epoch(epoch)
         order = list(np.random.default_rng([c.seed, epoch]).permutation(len(train_ds)))
-        batches = _batches(order, c.batch_size)
+        batches = batches_of(order, c.batch_size)
         if c.max_steps_per_epoch:
             batches = batches[: c.max_steps_per_epoch]
-        model.train()
-        sums: dict[str, float] = {}
-        for step, b in enumerate(_loader(train_ds, batches, c.workers, device, channels_last)):
-            for group in opt.param_groups:
-                group["lr"] = lr_at(c, epoch, step, len(batches))
-            out = model(b["x"])
-            loss, parts = joint_loss(out, b, weights)
-            if not math.isfinite(parts["total"]):
-                raise ModelError(f"training diverged at epoch {epoch} (loss {parts['total']})", hint="lower train.lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()  # type: ignore[no-untyped-call]
-            opt.step()
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + v
+        sums = _train_epoch(model, opt, batch_loader(train_ds, batches, c.workers, device, channels_last), c, epoch,
+                            len(batches), weights)
         rec: dict[str, Any] = {
             "epoch": epoch,
             "steps": len(batches),
@@ -378,16 +256,11 @@ def train(
         improved = not len(val_ds) or ("val_f1" in rec and f1 > state["best_f1"])
         if improved:
             state["best_f1"], state["best_epoch"] = f1, epoch
-        say(
-            f"epoch {epoch}/{c.epochs} loss {rec.get('loss_total', float('nan')):.4f}"
-            + "".join(f" {k} {rec[f'loss_{k}']:.4f}" for k in ("seg", "dist", "dir") if f"loss_{k}" in rec)
-            + (f" val_f1 {f1:.3f} p {rec['val_precision']:.3f} r {rec['val_recall']:.3f}" if "val_f1" in rec else "")
-            + f" ({rec['seconds']:.1f} s)"
-        )
+        say(_epoch_line(rec, c.epochs))
         metrics = _metrics(state, len(val_ds) > 0)
         if improved:
             save(epoch, metrics)
-        _save_resume(rpath, model, opt, {**state, "identity": identity})
+        save_resume(rpath, model, opt, {**state, "identity": identity})
     metrics = _metrics(state, len(val_ds) > 0)
     w_path, m_path = checkpoint_paths(out_ckpt)
     if not w_path.is_file():
@@ -398,6 +271,80 @@ def train(
         write_text_atomic(m_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     metrics["seconds_this_run"] = time.perf_counter() - t_start
     return metrics
+
+
+def _datasets(
+    c: TrainConfig,
+    manifest: Manifest,
+    train_idx: Sequence[int],
+    val_idx: Sequence[int],
+    channels: Sequence[str],
+    tcfg: TargetConfig,
+    multiple: int,
+) -> tuple[SampleDataset, SampleDataset]:
+    """The training set (augmented, optionally cropped) and the validation set (full grids)."""
+    spec = manifest.spec
+    crop = None if c.crop_hw in ((0, 0), (spec.height, spec.width)) else c.crop_hw
+    if crop is not None:
+        check_input_size(crop[0], crop[1], multiple)
+    groups_info = manifest.info.get("channel_groups")
+    groups = tuple(tuple(v) for v in groups_info.values()) if isinstance(groups_info, dict) else None
+    aug = AugmentConfig(c.rotate_prob, c.max_rotate_deg, c.channel_dropout_p, groups)
+    train_ds = SampleDataset(
+        manifest, train_idx, targets=tcfg, augment=aug, crop_hw=crop, channels=channels, seed=c.seed,
+        targets_in_crop=c.targets_in_crop,
+    )
+    return train_ds, SampleDataset(manifest, val_idx, targets=tcfg, channels=channels, seed=c.seed)
+
+
+def _check_resume_identity(rpath: Path, identity: dict[str, Any]) -> None:
+    """Refuse a resume file made with another model, channel set, split or seed."""
+    with safe_open(str(rpath), framework="pt") as f:
+        stored = json.loads((f.metadata() or {}).get("mapcheck_resume", "{}")).get("identity")
+    if stored != identity:
+        raise ModelError(
+            "the resume file belongs to another model, channel set, split or seed",
+            where=str(rpath),
+            hint="delete it to start afresh or use the settings it was made with",
+        )
+
+
+def _train_epoch(
+    model: StopLineUNet,
+    opt: torch.optim.Optimizer,
+    batches: Iterator[dict[str, torch.Tensor]],
+    c: TrainConfig,
+    epoch: int,
+    n_steps: int,
+    weights: LossWeights,
+) -> dict[str, float]:
+    """One pass over the training batches; the summed loss parts."""
+    model.train()
+    sums: dict[str, float] = {}
+    for step, b in enumerate(batches):
+        for group in opt.param_groups:
+            group["lr"] = lr_at(c, epoch, step, n_steps)
+        out = model(b["x"])
+        loss, parts = joint_loss(out, b, weights)
+        if not math.isfinite(parts["total"]):
+            raise ModelError(f"training diverged at epoch {epoch} (loss {parts['total']})", hint="lower train.lr")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()  # type: ignore[no-untyped-call]
+        opt.step()
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + v
+    return sums
+
+
+def _epoch_line(rec: dict[str, Any], epochs: int) -> str:
+    """The progress line of one epoch."""
+    f1 = rec.get("val_f1", -1.0)
+    return (
+        f"epoch {rec['epoch']}/{epochs} loss {rec.get('loss_total', float('nan')):.4f}"
+        + "".join(f" {k} {rec[f'loss_{k}']:.4f}" for k in ("seg", "dist", "dir") if f"loss_{k}" in rec)
+        + (f" val_f1 {f1:.3f} p {rec['val_precision']:.3f} r {rec['val_recall']:.3f}" if "val_f1" in rec else "")
+        + f" ({rec['seconds']:.1f} s)"
+    )
 
 
 def lr_at(c: TrainConfig, epoch: int, step: int, steps_per_epoch: int) -> float:

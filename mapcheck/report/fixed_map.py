@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
 
-from mapcheck.changes.decide import Finding
+from mapcheck.changes.findings import Finding
 from mapcheck.errors import MapError
 from mapcheck.hdmap import HDMap, load_map
 from mapcheck.hdmap.osm import _check_no_entities

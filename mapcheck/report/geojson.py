@@ -6,7 +6,7 @@ import datetime as dt
 from collections.abc import Sequence
 from typing import Any
 
-from mapcheck.changes.decide import Finding
+from mapcheck.changes.findings import Finding
 from mapcheck.geo import MapFrame
 from mapcheck.typing import FloatArray
 

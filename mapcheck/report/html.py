@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from mapcheck.changes.decide import Finding
+from mapcheck.changes.findings import Finding
 
 COLORS = {"confirmed": "#2e7d32", "moved": "#ef6c00", "missing": "#c62828", "new": "#1565c0", "unobserved": "#9e9e9e"}
 

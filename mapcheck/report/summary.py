@@ -10,7 +10,7 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-from mapcheck.changes.decide import FINDINGS, Finding
+from mapcheck.changes.findings import FINDINGS, Finding
 
 ISSUE_CODES: dict[str, tuple[str, str]] = {
     "moved": ("stop_line.moved", "Error"),

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mapcheck.changes.decide import Finding
+from mapcheck.changes.findings import Finding
 from mapcheck.geo import MapFrame
 from mapcheck.io import atomic_dir
 from mapcheck.report.geojson import changes_feature_collection, intersection_feature_collections

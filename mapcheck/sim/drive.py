@@ -24,6 +24,7 @@ from mapcheck.logs.writer import LogWriter
 from mapcheck.sim.camera import Camera, CameraConfig
 from mapcheck.sim.lanes import LaneGraph, LanePath
 from mapcheck.sim.lidar import Lidar, LidarConfig, Obstacles, ground_height
+from mapcheck.sim.raster import rasterize
 from mapcheck.sim.route import RoutePlanner
 from mapcheck.sim.scene import Material, Scene
 from mapcheck.sim.tracking import _OU, Tracker
@@ -202,6 +203,7 @@ class SceneWindow:
         return min(d) < self.renew_m
 
 
+# long: the per-tick order of the simulation (control, traffic, sensors, log writes) reads best in one loop
 def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConfig,
           pedestrian_paths: list[FloatArray] | None = None,
           progress: Callable[[float], None] | None = None) -> DriveSummary:
@@ -323,6 +325,6 @@ def simulate_drive(world_dir: str | Path, out: str | Path, config: DriveConfig,
     n_ped = int(np.clip(round(demand.pedestrians / area_km2 * local_km2), 0, 20))
     cfg = replace(config, n_vehicles=n_veh if config.n_vehicles < 0 else config.n_vehicles,
                   n_pedestrians=n_ped if config.n_pedestrians < 0 else config.n_pedestrians)
-    window = SceneWindow(lambda b: world.scene(0.1, b), world.bounds_m)
+    window = SceneWindow(lambda b: rasterize(world, 0.1, b), world.bounds_m)
     paths = [np.asarray(c.xy_m, dtype=np.float64) for c in world.crosswalk_paths]
     return drive(hdmap, window, Path(out), cfg, paths, progress)

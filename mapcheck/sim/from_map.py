@@ -72,6 +72,7 @@ def _paint_from_ways(hd: HDMap, crosswalk_bounds: set[int], rng: np.random.Gener
     return out
 
 
+# long: the world's layers (roads, paint, kerbs, scenery) are built in one sequence over the map
 def build_world_from_map(hd: HDMap, seed: int) -> World:
     """A world whose roads, paint and stop lines are those of ``hd`` and whose scenery is random (seeded)."""
     rng = np.random.default_rng([seed, 101])

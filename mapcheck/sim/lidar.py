@@ -256,6 +256,7 @@ class Lidar:
         """(rays,) beam index of each ray."""
         return np.repeat(np.arange(self.config.beams, dtype=np.int64), self.config.n_azimuth)
 
+    # long: the vectorised ray cast keeps its intermediate arrays in one scope to bound memory per sweep
     def cast(self, scene: Scene, static: Obstacles, map_T_sensor: SE3, rng: np.random.Generator, stamp_ns: int,
              dynamic_boxes: FloatArray | None = None) -> LidarResult:
         """Simulate one sweep (all rays at ``stamp_ns``; motion within the sweep is neglected)."""

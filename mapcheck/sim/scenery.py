@@ -32,15 +32,6 @@ def polygons_of(geom: BaseGeometry) -> list[Polygon]:
     return sorted((p for p in polys if not p.is_empty), key=lambda p: (-p.area, p.bounds))
 
 
-def rings_json(geom: BaseGeometry, decimals: int = 3) -> list[list[list[list[float]]]]:
-    """Polygons as [exterior, *holes] rings of [x, y] lists (JSON-ready, rounded)."""
-    out = []
-    for p in polygons_of(geom):
-        rings = [p.exterior, *p.interiors]
-        out.append([np.round(np.asarray(r.coords)[:, :2], decimals).tolist() for r in rings])
-    return out
-
-
 def _rings(geom: BaseGeometry) -> list[FloatArray]:
     out = []
     for p in polygons_of(geom):

@@ -69,6 +69,7 @@ def road_surface(rm: RoadMap) -> Polygon:
     return unary_union(polys).buffer(0.02, quad_segs=2).buffer(-0.02, quad_segs=2)
 
 
+# long: the town's layers are built in one seeded sequence; splitting it would reorder the random draws
 def generate_world(
     seed: int,
     style: str = "grid",

@@ -153,6 +153,7 @@ def _connected(net: Network, skip: Road | None = None) -> bool:
     return len(seen) == len(adj)
 
 
+# long: one seeded sequence of draws per style; splitting it would reorder the draws and change every town
 def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     """A town layout of ``style`` inside [0, size_m]^2, deterministic for ``seed``."""
     if style not in STYLES:

@@ -1,9 +1,9 @@
 """A simulated world: the static scene around an HD map, as stored in DIR/world.json.
 
-``load_world(dir)`` reads it; ``World.scene()`` rasterizes it into the :class:`~mapcheck.sim.scene.Scene` the
-sensor models consume. All geometry is in the map frame of DIR/map.osm (metres); the frame is the transverse
-Mercator at ``origin`` (also in DIR/map_projector_info.yaml), or the frame the map reader chose for
-``--from-map`` worlds (``crs``).
+``load_world(dir)`` reads it; ``mapcheck.sim.raster.rasterize(world)`` rasterizes it into the
+:class:`~mapcheck.sim.scene.Scene` the sensor models consume. All geometry is in the map frame of DIR/map.osm
+(metres); the frame is the transverse Mercator at ``origin`` (also in DIR/map_projector_info.yaml), or the
+frame the map reader chose for ``--from-map`` worlds (``crs``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import numpy as np
 
 from mapcheck.errors import InputError, InputNotFoundError
 from mapcheck.geo import MapFrame
-from mapcheck.sim.scene import Scene
 from mapcheck.typing import FloatArray
 
 WORLD_FORMAT = "mapcheck-world"
@@ -123,12 +122,6 @@ class World:
         if self.crs is None or kind == "tmerc":
             return MapFrame.transverse_mercator(self.origin_lat, self.origin_lon)
         return MapFrame(crs=self.crs, origin_lat=self.origin_lat, origin_lon=self.origin_lon, kind=kind)
-
-    def scene(self, resolution_m: float = 0.1, bounds_m: tuple[float, float, float, float] | None = None) -> Scene:
-        """Rasterize into a Scene (see mapcheck.sim.raster for memory: 4 bytes per cell)."""
-        from mapcheck.sim.raster import rasterize
-
-        return rasterize(self, resolution_m, bounds_m)
 
     def to_json(self) -> dict[str, Any]:
         """The world.json document."""

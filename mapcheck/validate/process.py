@@ -1,75 +1,28 @@
-"""The nightly validate pipeline: per log replay -> fusion -> inference -> segments -> evidence, then decisions.
+"""Per-log processing: replay -> fusion -> inference -> segments -> map-frame detections.
 
-Per log, results are cached under ``cache_dir/<key>/`` where the key hashes the log files, the map, the
-model and the config: a rerun after a crash, or with more logs, only processes what changed. A cache entry
-holds the frames' detections (map frame), the ego poses and small PNG snapshots of grid and prediction.
+The network runs on a second thread while the next batch is fused (``validate.overlap_inference``).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
-import math
-import os
-import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import cv2
 import numpy as np
 
-from mapcheck.changes import DetectionRates, EvidenceAccumulator, FrameDetections, decide
-from mapcheck.changes.decide import DecisionParams, Finding
+from mapcheck.changes.evidence import FrameDetections
+from mapcheck.changes.traffic import moving_vehicles, stopped_vehicles
 from mapcheck.config import Config
-from mapcheck.errors import InputNotFoundError, LogError
-from mapcheck.geo import SE2
+from mapcheck.detect.segments import Segment, Threshold, mask_to_segments, threshold_map
+from mapcheck.errors import LogError
 from mapcheck.grid.fusion import Fuser, GridFrame
-from mapcheck.hdmap import HDMap
-from mapcheck.io import atomic_dir
-from mapcheck.lines import Segment, Threshold, mask_to_segments, threshold_map
+from mapcheck.model.api import StopLinePredictor
 from mapcheck.typing import FloatArray
-
-CACHE_VERSION = "5"
-
-
-def checkpoint_sha256(weights: Path, sidecar: Path) -> str:
-    """SHA-256 of a checkpoint's weights and its sidecar metadata (threshold and rates change results too)."""
-    parts = [file_sha256(weights)] + ([file_sha256(sidecar)] if sidecar.is_file() else [])
-    return hashlib.sha256("|".join(parts).encode()).hexdigest()
-
-
-def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
-    """SHA-256 of a file (or of all files of a folder, in name order)."""
-    h = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for p in files:
-        h.update(p.name.encode())
-        with p.open("rb") as fh:
-            while b := fh.read(chunk):
-                h.update(b)
-    return h.hexdigest()
-
-
-@dataclass(frozen=True)
-class LogInput:
-    """One log: a file, a rosbag2 folder, or several split files replayed as one."""
-
-    paths: tuple[Path, ...]
-
-    @property
-    def name(self) -> str:
-        """Display name (the first file's name, + count of splits)."""
-        extra = f" (+{len(self.paths) - 1})" if len(self.paths) > 1 else ""
-        return f"{self.paths[0].name}{extra}"
-
-    def sha256(self) -> str:
-        """Hash over all parts."""
-        return hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.snapshot import snapshot_png
 
 
 @dataclass
@@ -87,34 +40,6 @@ class LogResult:
     ego_trace: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) t_s, x_m, y_m per sweep
 
 
-def snapshot_png(grid: GridFrame, prob: np.ndarray, detections_ego: Sequence[Segment]) -> bytes:
-    """A small PNG, driving direction up: the grid as colour beside the prediction with its segments.
-
-    Colour: red intensity, green occupancy (unknown is black), blue markings; detected segments in green.
-    Cheap enough to make for every inference frame.
-    """
-
-    def ch(name: str) -> np.ndarray:
-        if name not in grid.channels:
-            return np.zeros(grid.spec.shape, np.uint8)
-        out: np.ndarray = (np.clip(grid.grid[grid.channels.index(name)], 0, 1) * 255).astype(np.uint8)
-        return out
-
-    occ = ch("occupancy").astype(np.int16)
-    occ = np.clip((occ - 128) * 2, 0, 255).astype(np.uint8)  # 0.5 (unknown) -> black
-    inputs = np.dstack([ch("markings"), occ, ch("intensity")])  # BGR
-    pred = cv2.applyColorMap((np.clip(prob, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
-    for s in detections_ego:
-        rc = grid.spec.ego_to_cell(s.as_array())
-        a, b = (int(round(rc[0, 1])), int(round(rc[0, 0]))), (int(round(rc[1, 1])), int(round(rc[1, 0])))
-        cv2.line(pred, a, b, (80, 255, 80), 1)
-    img = np.concatenate([inputs, np.full((grid.spec.height, 4, 3), 255, np.uint8), pred], axis=1)
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise LogError("could not encode a snapshot PNG")
-    return bytes(buf.tobytes())
-
-
 @dataclass
 class ReplayStats:
     """What a prediction pass learned about its log besides the predictions."""
@@ -128,53 +53,7 @@ class ReplayStats:
     ego_trace: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, x_m, y_m) of every sweep
 
 
-STOPPED_MPS = 0.5
-VEHICLE_LABELS = (1, 2, 3)  # car, truck, bus
-
-
-def _vehicle_speeds(tracks: Any, grid: GridFrame) -> tuple[np.ndarray, np.ndarray]:
-    """(indices, speeds in m/s) of the tracked vehicles seen within a second of the grid's stamp."""
-    if tracks is None or not tracks.n or abs(grid.stamp_ns - tracks.stamp_ns) > 1_000_000_000:
-        return np.zeros(0, np.int64), np.zeros(0)
-    idx = np.flatnonzero(np.isin(tracks.label, VEHICLE_LABELS))
-    v = tracks.velocity_mps[idx]
-    return idx, np.hypot(v[:, 0], v[:, 1])
-
-
-def stopped_vehicles(tracks: Any, grid: GridFrame, prev: GridFrame | None) -> tuple[tuple[float, float, float], ...]:
-    """Stationary vehicles at the grid's stamp, (x_m, y_m, yaw_rad) in the map frame.
-
-    Tracked cars, trucks and buses slower than 0.5 m/s seen within the last second, and the ego when it moved
-    slower than that since the previous grid.
-    """
-    idx, speed = _vehicle_speeds(tracks, grid)
-    keep = idx[speed < STOPPED_MPS]
-    out = [(float(tracks.xy_m[k, 0]), float(tracks.xy_m[k, 1]), float(tracks.yaw_rad[k])) for k in keep]
-    if prev is not None and grid.stamp_ns > prev.stamp_ns:
-        a, b = prev.map_T_ego.to_se2(), grid.map_T_ego.to_se2()
-        dt = (grid.stamp_ns - prev.stamp_ns) / 1e9
-        if math.hypot(b.x_m - a.x_m, b.y_m - a.y_m) / dt < STOPPED_MPS:
-            c, s_ = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
-            out.append((b.x_m + 1.4 * c, b.y_m + 1.4 * s_, b.yaw_rad))  # vehicle centre, 1.4 m ahead of the axle
-    return tuple(out)
-
-
-MOVING_MPS = 3.0
-
-
-def moving_vehicles(tracks: Any, grid: GridFrame) -> tuple[tuple[float, float, float, float, float], ...]:
-    """Tracked cars, trucks and buses faster than MOVING_MPS at the grid's stamp: (id, x_m, y_m, vx, vy), map frame."""
-    idx, speed = _vehicle_speeds(tracks, grid)
-    if not idx.shape[0]:
-        return ()
-    xy, v = tracks.xy_m, tracks.velocity_mps
-    return tuple(
-        (float(tracks.track_id[k]), float(xy[k, 0]), float(xy[k, 1]), float(v[k, 0]), float(v[k, 1]))
-        for k in idx[speed > MOVING_MPS]
-    )
-
-
-def model_threshold(predictor: Any, config: Config) -> Threshold:
+def model_threshold(predictor: StopLinePredictor, config: Config) -> Threshold:
     """The segmentation threshold: config ``model.threshold`` if > 0; else the checkpoint's tuned one.
 
     A checkpoint may carry ``inference.threshold_by_range`` (``{"range_m": [...], "threshold": [...]}``, tuned
@@ -184,8 +63,7 @@ def model_threshold(predictor: Any, config: Config) -> Threshold:
     t = float(config.get("model", "threshold"))
     if t > 0:
         return t
-    meta = getattr(getattr(predictor, "checkpoint", None), "meta", {}) or {}
-    inference = meta.get("inference") or {}
+    inference = predictor.checkpoint.meta.get("inference") or {}
     by_range = inference.get("threshold_by_range")
     if by_range:
         return threshold_map(predictor.spec, by_range["range_m"], by_range["threshold"])
@@ -194,7 +72,7 @@ def model_threshold(predictor: Any, config: Config) -> Threshold:
 
 def iter_predictions(
     log: LogInput,
-    predictor: Any,
+    predictor: StopLinePredictor,
     config: Config,
     stats: ReplayStats,
     progress: Callable[[float], None] | None = None,
@@ -213,7 +91,7 @@ def iter_predictions(
         float(config.get("lines", "merge_max_gap_m")),
     )
     min_len = float(config.get("lines", "min_length_m"))
-    batch = max(1, int(getattr(predictor, "batch_size", 4)))
+    batch = max(1, int(predictor.batch_size))
     st = stats.stages_s
 
     def infer(pending: list[GridFrame]) -> np.ndarray:
@@ -264,7 +142,11 @@ def _fuse_and_infer(
     flush: Callable[[list[GridFrame]], Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]],
     progress: Callable[[float], None] | None,
 ) -> Iterator[tuple[GridFrame, np.ndarray, list[Segment]]]:
-    """The replay loop of ``iter_predictions``: fuse every sweep, snapshot at the inference rate, flush batches."""
+    """The replay loop of ``iter_predictions``: fuse every sweep, snapshot at the inference rate, flush batches.
+
+    A frame stamped before the one before it is a clock reset (the replay reports it as ``clock_backwards``):
+    the inference schedule restarts at the new clock.
+    """
     from mapcheck.logs.replay import open_log
 
     st = stats.stages_s
@@ -272,7 +154,8 @@ def _fuse_and_infer(
     with open_log(list(log.paths), config) as replay:
         stats.duration_s = float(replay.duration_s)
         next_ns: int | None = None
-        start_ns: int | None = None
+        last_ns: int | None = None
+        elapsed_ns = 0  # stamp time covered so far, summed over clock resets (for progress)
         pending: list[GridFrame] = []
         prev: GridFrame | None = None
         t0 = time.perf_counter()
@@ -281,9 +164,12 @@ def _fuse_and_infer(
             stats.frames += 1
             xyz = frame.map_T_base.translation
             stats.ego_trace.append((frame.stamp_ns * 1e-9, float(xyz[0]), float(xyz[1])))
-            if start_ns is None:
-                start_ns = frame.stamp_ns
+            if last_ns is None or frame.stamp_ns < last_ns:  # the first frame, or the clock was reset
                 next_ns = frame.stamp_ns + period_ns
+                prev = None
+            else:
+                elapsed_ns += frame.stamp_ns - last_ns
+            last_ns = frame.stamp_ns
             assert next_ns is not None
             if frame.stamp_ns < next_ns:
                 continue
@@ -294,7 +180,7 @@ def _fuse_and_infer(
             prev = snap
             pending.append(snap)
             if progress is not None and stats.duration_s > 0:
-                progress(min(1.0, (frame.stamp_ns - start_ns) / 1e9 / stats.duration_s))
+                progress(min(1.0, elapsed_ns / 1e9 / stats.duration_s))
             if len(pending) >= batch:
                 st["replay_fusion"] += time.perf_counter() - t0
                 yield from flush(pending)
@@ -305,13 +191,15 @@ def _fuse_and_infer(
             yield from flush(pending)
         yield from flush([])  # what is still in flight
         stats.issues = [str(i) for i in replay.issues]
-    if start_ns is None:
-        raise LogError("the log has no usable lidar sweeps", where=log.name, hint="check `mapcheck inspect LOG`")
+        why = replay.run_issues.skipped_summary("sweeps")
+    if last_ns is None:
+        raise LogError(f"the log has no usable lidar sweeps{': ' + why if why else ''}", where=log.name,
+                       hint="check `mapcheck inspect LOG`")
 
 
 def process_log(
     log: LogInput,
-    predictor: Any,
+    predictor: StopLinePredictor,
     config: Config,
     snapshot_dir: Path,
     progress: Callable[[float], None] | None = None,
@@ -338,163 +226,3 @@ def process_log(
     stages["total"] = time.perf_counter() - t_all
     trace = np.asarray(stats.ego_trace, dtype=np.float64).reshape(-1, 3)
     return LogResult(log.name, log.sha256(), frames, snaps, stats.issues, stages, stats.duration_s, ego_trace=trace)
-
-
-# ---------------------------------------------------------------- cache
-
-
-def cache_key(log_sha: str, map_sha: str, model_sha: str, config_hash: str) -> str:
-    """The cache key of one log's result."""
-    return hashlib.sha256(f"{CACHE_VERSION}|{log_sha}|{map_sha}|{model_sha}|{config_hash}".encode()).hexdigest()[:32]
-
-
-def _seg_json(s: Segment) -> list[float]:
-    return [*s.p_start.tolist(), *s.p_end.tolist(), s.score]
-
-
-def staging_dir(cache_dir: Path, key: str) -> Path:
-    """Where a log's snapshots are written while it is processed (moved into the entry by ``save_cached``)."""
-    return cache_dir / f".{key}.staging"
-
-
-def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
-    """Store a log result atomically; its snapshot files move into the entry. Returns it with the new paths."""
-    with atomic_dir(cache_dir / key) as tmp:
-        doc = {
-            "log": res.log,
-            "sha256": res.sha256,
-            "issues": res.issues,
-            "stages_s": res.stages_s,
-            "log_duration_s": res.log_duration_s,
-            "frames": [
-                {
-                    "stamp_ns": f.stamp_ns,
-                    "pose": [f.map_T_ego.x_m, f.map_T_ego.y_m, f.map_T_ego.yaw_rad],
-                    "detections": [_seg_json(s) for s in f.detections],
-                    "stopped": [list(v) for v in f.stopped_xyh],
-                    "moving": [list(v) for v in f.moving_xyv],
-                }
-                for f in res.frames
-            ],
-            "ego_trace": np.round(res.ego_trace, 3).tolist(),
-        }
-        (tmp / "result.json").write_text(json.dumps(doc), encoding="utf-8")
-        snap_dir = tmp / "snapshots"
-        snap_dir.mkdir()
-        for png in res.snapshots.values():
-            os.replace(png, snap_dir / png.name)
-    shutil.rmtree(staging_dir(cache_dir, key), ignore_errors=True)
-    final = cache_dir / key / "snapshots"
-    return dataclasses.replace(res, snapshots={s: final / p.name for s, p in res.snapshots.items()})
-
-
-def load_cached(cache_dir: Path, key: str) -> LogResult | None:
-    """A cached result, or None when absent or unreadable."""
-    p = cache_dir / key / "result.json"
-    if not p.is_file():
-        return None
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-        frames = [
-            FrameDetections(
-                doc["log"],
-                int(f["stamp_ns"]),
-                SE2(*f["pose"]),
-                tuple(Segment(d[:2], d[2:4], frame="map", score=d[4]) for d in f["detections"]),
-                tuple((float(a), float(b), float(c)) for a, b, c in f.get("stopped", [])),
-                tuple((float(i), float(x), float(y), float(vx), float(vy)) for i, x, y, vx, vy in f.get("moving", [])),
-            )
-            for f in doc["frames"]
-        ]
-        trace = np.asarray(doc.get("ego_trace", []), dtype=np.float64).reshape(-1, 3)
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    snaps = {int(q.stem): q for q in sorted((cache_dir / key / "snapshots").glob("*.png"))}
-    return LogResult(
-        doc["log"],
-        doc["sha256"],
-        frames,
-        snaps,
-        list(doc["issues"]),
-        dict(doc["stages_s"]),
-        float(doc["log_duration_s"]),
-        cached=True,
-        ego_trace=trace,
-    )
-
-
-# ---------------------------------------------------------------- whole run
-
-
-def expand_logs(specs: Sequence[str]) -> list[LogInput]:
-    """Paths, globs, or ``@file`` lists of paths -> logs (a path with ``+`` joins split files into one log)."""
-    out: list[LogInput] = []
-    for spec in specs:
-        if spec.startswith("@"):
-            listing = Path(spec[1:])
-            if not listing.is_file():
-                raise InputNotFoundError(f"log list not found: {listing}", hint="pass @FILE with one log per line")
-            out += expand_logs([ln.strip() for ln in listing.read_text().splitlines() if ln.strip() and ln[0] != "#"])
-            continue
-        parts = spec.split("+")
-        paths: list[Path] = []
-        for part in parts:
-            if any(ch in part for ch in "*?["):
-                matches = (
-                    sorted(Path().glob(part))
-                    if not Path(part).is_absolute()
-                    else sorted(Path(Path(part).anchor).glob(str(Path(part).relative_to(Path(part).anchor))))
-                )
-                if not matches:
-                    raise InputNotFoundError(f"no log matches {part!r}", hint="check the glob")
-                if len(parts) == 1:
-                    out += [LogInput((m,)) for m in matches]
-                    continue
-                paths += matches
-            else:
-                p = Path(part)
-                if not p.exists():
-                    raise InputNotFoundError(f"log not found: {p}", hint="check the LOG path")
-                paths.append(p)
-        if paths:
-            out.append(LogInput(tuple(paths)))
-    seen: set[tuple[Path, ...]] = set()
-    uniq = []
-    for lg in out:
-        if lg.paths not in seen:
-            seen.add(lg.paths)
-            uniq.append(lg)
-    return uniq
-
-
-def decision_params(config: Config) -> DecisionParams:
-    """DecisionParams from the [validate] section."""
-    return DecisionParams(moved_threshold_m=float(config.get("validate", "moved_threshold_m")))
-
-
-def accumulate(hdmap: HDMap, spec: Any, results: Sequence[LogResult], config: Config) -> EvidenceAccumulator:
-    """Evidence over all logs' frames, in log order then time order (deterministic)."""
-    acc = EvidenceAccumulator(
-        hdmap,
-        spec,
-        max_range_m=float(config.get("validate", "max_range_m")),
-        search_margin_m=float(config.get("associate", "search_margin_m")),
-    )
-    for res in sorted(results, key=lambda r: (r.log, r.sha256)):
-        acc.add_frames(res.frames)
-        acc.add_ego_trace(res.log, res.ego_trace)
-    return acc
-
-
-def run_decisions(
-    hdmap: HDMap, spec: Any, results: Sequence[LogResult], config: Config, rates: DetectionRates
-) -> list[Finding]:
-    """Accumulate and decide."""
-    return decide(accumulate(hdmap, spec, results, config), rates, decision_params(config))
-
-
-def realtime_factor(results: Sequence[LogResult]) -> float:
-    """Log seconds per wall second over the processed (not cached) logs; nan when none was processed."""
-    done = [r for r in results if not r.cached]
-    wall = sum(r.stages_s.get("total", 0.0) for r in done)
-    return sum(r.log_duration_s for r in done) / wall if wall > 0 else math.nan

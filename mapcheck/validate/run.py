@@ -13,25 +13,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapcheck.changes import DetectionRates
-from mapcheck.changes.decide import Finding
+from mapcheck.changes import DecisionParams, DetectionRates, EvidenceAccumulator, Finding, decide
 from mapcheck.config import Config
+from mapcheck.grid.spec import GridSpec, grid_spec_for
 from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
-from mapcheck.pipeline import (
-    LogInput,
-    LogResult,
-    cache_key,
-    checkpoint_sha256,
-    file_sha256,
-    load_cached,
-    process_log,
-    realtime_factor,
-    run_decisions,
-    save_cached,
-    staging_dir,
-)
+from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
+from mapcheck.validate.cache import cache_key, load_cached, save_cached, staging_dir
+from mapcheck.validate.digest import checkpoint_sha256, file_sha256
+from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.process import LogResult, process_log
 
 
 @dataclass(frozen=True)
@@ -43,6 +35,39 @@ class ValidateResult:
     summary: dict[str, Any]
     results: list[LogResult]
     hdmap: HDMap
+
+
+def decision_params(config: Config) -> DecisionParams:
+    """DecisionParams from the [validate] section."""
+    return DecisionParams(moved_threshold_m=float(config.get("validate", "moved_threshold_m")))
+
+
+def accumulate(hdmap: HDMap, spec: GridSpec, results: Sequence[LogResult], config: Config) -> EvidenceAccumulator:
+    """Evidence over all logs' frames, in log order then time order (deterministic)."""
+    acc = EvidenceAccumulator(
+        hdmap,
+        spec,
+        max_range_m=float(config.get("validate", "max_range_m")),
+        search_margin_m=float(config.get("associate", "search_margin_m")),
+    )
+    for res in sorted(results, key=lambda r: (r.log, r.sha256)):
+        acc.add_frames(res.frames)
+        acc.add_ego_trace(res.log, res.ego_trace)
+    return acc
+
+
+def run_decisions(
+    hdmap: HDMap, spec: GridSpec, results: Sequence[LogResult], config: Config, rates: DetectionRates
+) -> list[Finding]:
+    """Accumulate and decide."""
+    return decide(accumulate(hdmap, spec, results, config), rates, decision_params(config))
+
+
+def realtime_factor(results: Sequence[LogResult]) -> float:
+    """Log seconds per wall second over the processed (not cached) logs; nan when none was processed."""
+    done = [r for r in results if not r.cached]
+    wall = sum(r.stages_s.get("total", 0.0) for r in done)
+    return sum(r.log_duration_s for r in done) / wall if wall > 0 else math.nan
 
 
 def default_out_dir() -> Path:
@@ -97,6 +122,7 @@ def validate(
     model_path = default_checkpoint(model)
     threads = int(cfg.get("model", "threads"))
     predictor = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
+    grid_spec_for(cfg, predictor.spec)  # a config [grid] the checkpoint does not share is an error
     model_sha = checkpoint_sha256(*checkpoint_paths(predictor.checkpoint.path))
     cache = Path(cache_dir) if cache_dir is not None else Path(out_dir or default_out_dir()).parent / ".mapcheck-cache"
     keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
@@ -110,33 +136,13 @@ def validate(
                 progress(lg.name, 1.0)
         else:
             todo.append(lg)
-    if workers > 1 and len(todo) > 1:
-        ctx = mp.get_context("spawn")
-        per = max(1, threads // workers)
-        with ProcessPoolExecutor(min(workers, len(todo)), ctx, _init_worker, (str(model_path), per)) as pool:
-            values = {k: dict(v) for k, v in cfg.values.items()}
-            futs = {lg: pool.submit(_work, lg, values, staging_dir(cache, keys[lg])) for lg in todo}
-            for lg in todo:
-                results[lg] = save_cached(cache, keys[lg], futs[lg].result())
-                if progress:
-                    progress(lg.name, 1.0)
-    else:
-        for lg in todo:
-            cb = (lambda f, name=lg.name: progress(name, f)) if progress else None
-            res = process_log(lg, predictor, cfg, staging_dir(cache, keys[lg]), cb)
-            results[lg] = save_cached(cache, keys[lg], res)
+    results.update(_process(todo, predictor, model_path, cfg, workers, cache, keys, progress))
     ordered = [results[lg] for lg in logs]
     t0 = time.perf_counter()
     rates = _rates(predictor.checkpoint.meta)
     findings = run_decisions(hd, predictor.spec, ordered, cfg, rates)
     t_decide = time.perf_counter() - t0
-    decisive: dict[str, bytes] = {}
-    snaps = {(r.log, s): png for r in ordered for s, png in r.snapshots.items()}
-    for k, f in enumerate(findings):
-        key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
-        for frame in f.decisive_frames[:1]:
-            if f.finding in ("moved", "missing", "new") and frame in snaps:
-                decisive[key] = snaps[frame].read_bytes()
+    decisive = _decisive_snapshots(findings, ordered)
     stages: dict[str, float] = {}
     for r in ordered:
         for name, v in r.stages_s.items():
@@ -144,21 +150,7 @@ def validate(
     stages["decide"] = t_decide
     rtf = realtime_factor(ordered)
     info = ReportInputs(
-        inputs={
-            "map": {"path": str(map_path), "sha256": map_sha},
-            "logs": [
-                {
-                    "path": [str(p) for p in lg.paths],
-                    "name": lg.name,
-                    "sha256": results[lg].sha256,
-                    "frames": len(results[lg].frames),
-                    "duration_s": round(results[lg].log_duration_s, 3),
-                    "cached": results[lg].cached,
-                    "issues": results[lg].issues[:50],
-                }
-                for lg in logs
-            ],
-        },
+        inputs=_inputs(logs, results, map_path, map_sha),
         model={
             "name": predictor.checkpoint.path.name,
             "sha256": model_sha,
@@ -181,3 +173,66 @@ def validate(
     }
     write_text_atomic(out / "timing.json", json.dumps(perf, indent=1) + "\n")
     return ValidateResult(out, findings, summary, ordered, hd)
+
+
+def _process(
+    todo: Sequence[LogInput],
+    predictor: StopLinePredictor,
+    model_path: Path,
+    cfg: Config,
+    workers: int,
+    cache: Path,
+    keys: dict[LogInput, str],
+    progress: Callable[[str, float], None] | None,
+) -> dict[LogInput, LogResult]:
+    """Process the logs not in the cache (in ``workers`` processes when more than one), caching each result."""
+    results: dict[LogInput, LogResult] = {}
+    if workers > 1 and len(todo) > 1:
+        ctx = mp.get_context("spawn")
+        per = max(1, int(cfg.get("model", "threads")) // workers)
+        with ProcessPoolExecutor(min(workers, len(todo)), ctx, _init_worker, (str(model_path), per)) as pool:
+            values = {k: dict(v) for k, v in cfg.values.items()}
+            futs = {lg: pool.submit(_work, lg, values, staging_dir(cache, keys[lg])) for lg in todo}
+            for lg in todo:
+                results[lg] = save_cached(cache, keys[lg], futs[lg].result())
+                if progress:
+                    progress(lg.name, 1.0)
+    else:
+        for lg in todo:
+            cb = (lambda f, name=lg.name: progress(name, f)) if progress else None
+            res = process_log(lg, predictor, cfg, staging_dir(cache, keys[lg]), cb)
+            results[lg] = save_cached(cache, keys[lg], res)
+    return results
+
+
+def _decisive_snapshots(findings: Sequence[Finding], results: Sequence[LogResult]) -> dict[str, bytes]:
+    """The PNG of the first decisive frame of each moved, missing or new finding, by finding key."""
+    decisive: dict[str, bytes] = {}
+    snaps = {(r.log, s): png for r in results for s, png in r.snapshots.items()}
+    for k, f in enumerate(findings):
+        key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
+        for frame in f.decisive_frames[:1]:
+            if f.finding in ("moved", "missing", "new") and frame in snaps:
+                decisive[key] = snaps[frame].read_bytes()
+    return decisive
+
+
+def _inputs(
+    logs: Sequence[LogInput], results: dict[LogInput, LogResult], map_path: str | Path, map_sha: str
+) -> dict[str, Any]:
+    """The report's ``inputs``: the map and, per log, its files, digest, frames, duration and issues."""
+    return {
+        "map": {"path": str(map_path), "sha256": map_sha},
+        "logs": [
+            {
+                "path": [str(p) for p in lg.paths],
+                "name": lg.name,
+                "sha256": results[lg].sha256,
+                "frames": len(results[lg].frames),
+                "duration_s": round(results[lg].log_duration_s, 3),
+                "cached": results[lg].cached,
+                "issues": results[lg].issues[:50],
+            }
+            for lg in logs
+        ],
+    }

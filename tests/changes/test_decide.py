@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from mapcheck.changes import DetectionRates, EvidenceAccumulator, FrameDetections, decide
-from mapcheck.changes.decide import posterior
+from mapcheck.changes.posterior import posterior
+from mapcheck.detect.segments import Segment
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import load_map
-from mapcheck.lines import Segment
 
 from ..hdmap.osm_fixtures import OsmBuilder, crossing
 
@@ -249,7 +249,7 @@ def test_tracked_vehicles_driving_over_a_sign_line_say_it_is_gone(scene: tuple[o
 
 
 def test_same_paint() -> None:
-    from mapcheck.changes.decide import same_paint
+    from mapcheck.changes.geometry import same_paint
 
     a = np.array([[0.0, 0.0], [0.0, 3.5]])
     assert same_paint(a, a + [1.5, 0.0], 2.5, 12.0)  # parallel, 1.5 m beside, overlapping
@@ -270,7 +270,7 @@ def test_a_second_detection_beside_a_confirmed_line_is_not_new(scene: tuple[obje
 
 
 def test_fragments_and_crossing_markings_are_known_paint() -> None:
-    from mapcheck.changes.decide import meets_across, same_paint
+    from mapcheck.changes.geometry import meets_across, same_paint
 
     a = np.array([[0.0, 0.0], [0.0, 3.5]])
     piece = np.array([[0.1, 0.2], [-0.2, 1.1]])  # 1 m piece on the line, its orientation 18 degrees off
@@ -282,7 +282,7 @@ def test_fragments_and_crossing_markings_are_known_paint() -> None:
 
 
 def test_a_rotated_cluster_centred_on_known_paint_is_that_paint() -> None:
-    from mapcheck.changes.decide import rotated_on, same_paint
+    from mapcheck.changes.geometry import rotated_on, same_paint
 
     a = np.array([[0.0, 0.0], [0.0, 3.5]])
     mid = a.mean(axis=0)
@@ -297,7 +297,7 @@ def test_a_rotated_cluster_centred_on_known_paint_is_that_paint() -> None:
 
 
 def test_a_rotated_move_lands_on_the_true_centre() -> None:
-    from mapcheck.changes.decide import _shifted
+    from mapcheck.changes.geometry import shifted_line
 
     true = np.array([[0.0, 0.0], [0.0, 3.5]])  # a line across an eastbound lane
     a = math.radians(6.0)
@@ -310,13 +310,13 @@ def test_a_rotated_move_lands_on_the_true_centre() -> None:
     smid = stale.mean(axis=0)
     # where the true line crosses the stale line's centre normal
     t = np.linalg.solve(np.column_stack([n, -(true[1] - true[0])]), true[0] - smid)[0]
-    out, off = _shifted(stale, t, -6.0)
+    out, off = shifted_line(stale, t, -6.0)
     assert np.abs(out.mean(axis=0) - mid).max() < 0.02
     assert np.abs(out - true).max() < 0.05
 
 
 def test_a_skewed_line_lands_where_whole_detections_put_it() -> None:
-    from mapcheck.changes.decide import _shifted
+    from mapcheck.changes.geometry import shifted_line
 
     # an angled junction: the line is skewed 20 degrees to the eastbound lane's normal
     a = math.radians(20.0)
@@ -327,9 +327,9 @@ def test_a_skewed_line_lands_where_whole_detections_put_it() -> None:
     # the true line crosses the stale line's centre normal at this signed distance
     t = np.linalg.solve(np.column_stack([n, -(true[1] - true[0])]), true[0] - stale.mean(axis=0))[0]
     # whole-line detections put the paint's middle here (with noise across the line)
-    out, off = _shifted(stale, t, 0.0, centre_hint=true.mean(axis=0) + 0.05 * n)
+    out, off = shifted_line(stale, t, 0.0, centre_hint=true.mean(axis=0) + 0.05 * n)
     assert np.abs(out - true).max() < 1e-6 and off == pytest.approx((4.0, 0.0))
-    out_no_hint, _ = _shifted(stale, t, 0.0)  # without one: perpendicular, which slides a skewed line along
+    out_no_hint, _ = shifted_line(stale, t, 0.0)  # without one: perpendicular, which slides a skewed line along
     assert np.abs(out_no_hint.mean(axis=0) - true.mean(axis=0)).max() > 0.5
 
 

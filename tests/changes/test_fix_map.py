@@ -7,7 +7,7 @@ import numpy as np
 from mapcheck.changes import EvidenceAccumulator, decide
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import load_map
-from mapcheck.hdmap.fix import write_fixed_map
+from mapcheck.report.fixed_map import write_fixed_map
 
 from ..hdmap.osm_fixtures import OsmBuilder, crossing
 from .test_decide import _frames

@@ -11,8 +11,8 @@ from mapcheck.geo import SE2, SE3
 from mapcheck.grid.accumulator import WorldLayers
 from mapcheck.grid.fusion import Fuser
 from mapcheck.grid.spec import GridSpec, WorldGrid
-from mapcheck.grid.synthetic import Box, Paint, make_frame
 from mapcheck.logs.types import GroundLayer
+from tests.grid.synthetic import Box, Paint, make_frame
 
 NS = 1_000_000_000
 

@@ -10,8 +10,8 @@ import pytest
 from mapcheck.config import Config
 from mapcheck.geo import SE2
 from mapcheck.grid.fusion import fuse_log
-from mapcheck.grid.synthetic import Paint, make_frame
 from mapcheck.logs.types import PoseSample
+from tests.grid.synthetic import Paint, make_frame
 
 NS = 1_000_000_000
 T0 = 1_650_000_000 * NS

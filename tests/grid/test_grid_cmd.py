@@ -15,8 +15,8 @@ from mapcheck.cli import main
 from mapcheck.geo import SE2, MapFrame
 from mapcheck.grid import at_time
 from mapcheck.grid.fusion import CHANNELS, Fuser
-from mapcheck.grid.synthetic import Box, Paint, make_frame, tracks_of
 from mapcheck.logs.types import PoseSample, SensorFrame
+from tests.grid.synthetic import Box, Paint, make_frame, tracks_of
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS

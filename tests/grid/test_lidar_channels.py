@@ -6,7 +6,7 @@ import numpy as np
 
 from mapcheck.geo import SE2
 from mapcheck.grid.fusion import CHANNELS, Fuser
-from mapcheck.grid.synthetic import Box, Paint, make_frame
+from tests.grid.synthetic import Box, Paint, make_frame
 
 BOX = Box(15.0, 0.0, 0.0, 2.0, 2.0, 0.0, 1.5)  # x 14..16, y -1..1, 1.5 m tall
 

@@ -8,9 +8,9 @@ import numpy as np
 
 from mapcheck.geo import SE2
 from mapcheck.grid.fusion import Fuser, FusionParams
-from mapcheck.grid.synthetic import Box, make_frame, tracks_of
 from mapcheck.grid.tracking import LidarTracker, cluster_obstacles
 from mapcheck.grid.traffic import TrafficParams
+from tests.grid.synthetic import Box, make_frame, tracks_of
 
 NS = 1_000_000_000
 

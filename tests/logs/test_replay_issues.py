@@ -74,7 +74,7 @@ def test_gap_jump_and_out_of_order_are_reported_and_skipped(tmp_path: Path) -> N
     with open_log(as_written(path)) as r:
         got = {f.stamp_ns for f in r.frames()}
         k = kinds(r)
-        skipped = r._run_issues.skipped_frames
+        skipped = r.run_issues.skipped_frames
     assert {"pose_gap", "pose_jump", "out_of_order"} <= set(k)
     gap = {T0_NS + j * DT_NS + half for j in (4, 5, 6, 7, 8, 9)}
     assert not gap & got

@@ -11,9 +11,9 @@ import pytest
 
 from mapcheck.cli import main
 from mapcheck.geo import SE2, MapFrame
-from mapcheck.grid.synthetic import Paint, make_frame
 from mapcheck.model.build import frame_mask, town_of
 from mapcheck.model.dataset import SampleDataset, open_dataset
+from tests.grid.synthetic import Paint, make_frame
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS

@@ -9,6 +9,7 @@ import pytest
 
 from mapcheck.hdmap import load_map
 from mapcheck.sim.from_map import simulate_world_from_map
+from mapcheck.sim.raster import rasterize
 from mapcheck.sim.scene import Material
 from mapcheck.sim.stale import make_stale_map
 from mapcheck.sim.world import load_world
@@ -39,7 +40,7 @@ def test_world_from_real_map(realdata: Path, tmp_path: Path, name: str) -> None:
     # a crop around the first lanelet is asphalt under its centerline
     lt = hd_src.lanelets[sorted(i for i, x in hd_src.lanelets.items() if x.tags.get("subtype") == "road")[0]]
     c = lt.centerline_m[len(lt.centerline_m) // 2]
-    sc = again.scene(resolution_m=0.2, bounds_m=(c[0] - 30, c[1] - 30, c[0] + 30, c[1] + 30))
+    sc = rasterize(again, resolution_m=0.2, bounds_m=(c[0] - 30, c[1] - 30, c[0] + 30, c[1] + 30))
     r, col, inside = sc.cell_of(c[None, :])
     assert inside[0] and sc.material[r[0], col[0]] == Material.ASPHALT
     assert len(world.buildings) > 0

@@ -14,6 +14,7 @@ from mapcheck.cli import main
 from mapcheck.geo import MapFrame
 from mapcheck.hdmap import load_map
 from mapcheck.sim.control import build_roadmap
+from mapcheck.sim.raster import rasterize
 from mapcheck.sim.scene import Material
 from mapcheck.sim.synth import generate_world, simulate_world, write_world
 from mapcheck.sim.towns import STYLES, build_network, min_arm_gap_deg
@@ -184,7 +185,7 @@ def test_controls_crosswalks_and_faint_lines(town: tuple[str, Path]) -> None:
 def test_scene_rasters(town: tuple[str, Path]) -> None:
     _, d = town
     world = load_world(d)
-    sc = world.scene(resolution_m=0.2)
+    sc = rasterize(world, resolution_m=0.2)
     assert sc.material.dtype == np.uint8 and sc.paint.dtype == np.uint8
     assert sc.material.shape == (int(SIZE_M / 0.2), int(SIZE_M / 0.2))
     mats = set(np.unique(sc.material).tolist())
@@ -203,7 +204,7 @@ def test_scene_rasters(town: tuple[str, Path]) -> None:
     road = unary_union([Polygon(r[0], r[1:]) for s in world.surfaces if s.material == "asphalt" for r in s.polygons])
     for b in world.buildings:
         assert road.distance(_pt(b[:2])) > 2.0
-    cropped = world.scene(resolution_m=0.1, bounds_m=(-20.0, -20.0, 20.0, 20.0))
+    cropped = rasterize(world, resolution_m=0.1, bounds_m=(-20.0, -20.0, 20.0, 20.0))
     assert cropped.material.shape == (400, 400)
 
 

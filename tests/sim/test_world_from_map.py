@@ -10,6 +10,7 @@ import pytest
 
 from mapcheck.cli import main
 from mapcheck.hdmap import load_map
+from mapcheck.sim.raster import rasterize
 from mapcheck.sim.scene import Material
 from mapcheck.sim.synth import simulate_world
 from mapcheck.sim.world import load_world
@@ -37,7 +38,7 @@ def test_from_map_reproduces_paint_and_stop_lines(tmp_path: Path, capsys: pytest
     # the same lane markings are painted (ways of type line_thin)
     src_marks = {p.map_id for p in truth_world.paint if p.kind in ("solid", "dashed")}
     assert src_marks == {p.map_id for p in world.paint if p.kind in ("solid", "dashed")}
-    sc = world.scene(resolution_m=0.25)
+    sc = rasterize(world, resolution_m=0.25)
     s0 = world.stop_lines_truth[0]
     r, c, inside = sc.cell_of(s0.xy_m.mean(axis=0, keepdims=True))
     assert inside[0] and sc.material[r[0], c[0]] == Material.ASPHALT and sc.paint[r[0], c[0]] > 0

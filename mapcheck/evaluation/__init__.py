@@ -1,0 +1,1 @@
+"""Evaluation: range-binned metrics, the paper's tables as data, log evaluation, change scoring, the demo."""

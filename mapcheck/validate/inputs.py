@@ -1,0 +1,69 @@
+"""Log inputs: a file, a rosbag2 folder, or split files replayed as one; globs and ``@file`` lists."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from mapcheck.errors import InputNotFoundError
+from mapcheck.validate.digest import file_sha256
+
+
+@dataclass(frozen=True)
+class LogInput:
+    """One log: a file, a rosbag2 folder, or several split files replayed as one."""
+
+    paths: tuple[Path, ...]
+
+    @property
+    def name(self) -> str:
+        """Display name (the first file's name, + count of splits)."""
+        extra = f" (+{len(self.paths) - 1})" if len(self.paths) > 1 else ""
+        return f"{self.paths[0].name}{extra}"
+
+    def sha256(self) -> str:
+        """Hash over all parts."""
+        return hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
+
+
+def expand_logs(specs: Sequence[str]) -> list[LogInput]:
+    """Paths, globs, or ``@file`` lists of paths -> logs (a path with ``+`` joins split files into one log)."""
+    out: list[LogInput] = []
+    for spec in specs:
+        if spec.startswith("@"):
+            listing = Path(spec[1:])
+            if not listing.is_file():
+                raise InputNotFoundError(f"log list not found: {listing}", hint="pass @FILE with one log per line")
+            out += expand_logs([ln.strip() for ln in listing.read_text().splitlines() if ln.strip() and ln[0] != "#"])
+            continue
+        parts = spec.split("+")
+        paths: list[Path] = []
+        for part in parts:
+            if any(ch in part for ch in "*?["):
+                matches = (
+                    sorted(Path().glob(part))
+                    if not Path(part).is_absolute()
+                    else sorted(Path(Path(part).anchor).glob(str(Path(part).relative_to(Path(part).anchor))))
+                )
+                if not matches:
+                    raise InputNotFoundError(f"no log matches {part!r}", hint="check the glob")
+                if len(parts) == 1:
+                    out += [LogInput((m,)) for m in matches]
+                    continue
+                paths += matches
+            else:
+                p = Path(part)
+                if not p.exists():
+                    raise InputNotFoundError(f"log not found: {p}", hint="check the LOG path")
+                paths.append(p)
+        if paths:
+            out.append(LogInput(tuple(paths)))
+    seen: set[tuple[Path, ...]] = set()
+    uniq = []
+    for lg in out:
+        if lg.paths not in seen:
+            seen.add(lg.paths)
+            uniq.append(lg)
+    return uniq
