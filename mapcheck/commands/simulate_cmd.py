@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from mapcheck.errors import InputError
-from mapcheck.sim.towns import STYLES
+from mapcheck.sim.styles import STYLES
 
 
 @click.group("simulate")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from shapely.geometry import LineString
@@ -87,9 +88,9 @@ class Lanelet:
     successors: tuple[int, ...] = ()
     predecessors: tuple[int, ...] = ()
 
-    @property
+    @cached_property
     def centerline_m(self) -> FloatArray:
-        """(K, 2) centerline from resampling both bounds to a common count."""
+        """(K, 2) centerline from resampling both bounds to a common count (computed once)."""
         n = max(len(self.left_m), len(self.right_m), 2)
         return 0.5 * (_resample(self.left_m, n) + _resample(self.right_m, n))
 
@@ -195,9 +196,11 @@ class HDMap:
 
 def _resample(xy: FloatArray, n: int) -> FloatArray:
     """Resample a polyline to ``n`` points evenly spaced by arc length."""
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    d = np.diff(xy, axis=0)
+    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # np.linalg.norm's sum, without its per-call overhead
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return np.repeat(xy[:1], n, axis=0)
-    t = np.linspace(0.0, s[-1], n)
+    t = np.arange(n) * (s[-1] / (n - 1))  # np.linspace(0, s[-1], n), bit for bit
+    t[-1] = s[-1]
     return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapcheck.errors import InputError
+from mapcheck.sim.styles import STYLES
 from mapcheck.typing import FloatArray
 
-STYLES = ("grid", "irregular", "arterial", "curved", "suburban")  # append only: the index seeds the generator
 BLOCK_EDGE_M = {
     "grid": (90.0, 130.0),
     "irregular": (85.0, 135.0),
