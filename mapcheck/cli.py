@@ -2,14 +2,21 @@
 
 ``main(argv)`` is testable in-process. A MapcheckError becomes one line on stderr,
 ``mapcheck: error: <what>, <where>, <what to do>``, with exit code 2 (bad input) or 1 (failed run);
-``--debug`` shows the traceback instead.
+``--debug`` shows the traceback instead. SIGINT / SIGTERM end a run with 130 / 143; validate's own codes (3 for
+``--fail-on-change``, 4 for skipped logs) are in docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import importlib
+import os
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from types import FrameType
 
 import click
 
@@ -31,6 +38,7 @@ _COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "evaluate": ("mapcheck.commands.evaluate_cmd",),
     "validate": ("mapcheck.commands.validate_cmd",),
     "demo": ("mapcheck.commands.validate_cmd",),
+    "store": ("mapcheck.commands.store_cmd",),
 }
 
 
@@ -78,12 +86,67 @@ def _debug_requested(args: Sequence[str]) -> bool:
     return "--debug" in args
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM during ``main``; ``main`` returns 128 + ``signum`` (130, 143).
+
+    It unwinds like KeyboardInterrupt (``finally`` and ``except BaseException`` clean up worker processes, staging
+    folders and half-written reports) but is no KeyboardInterrupt subclass, so click passes it through instead of
+    turning it into a plain Abort.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """While in the block, SIGINT and SIGTERM raise Interrupted in the main thread; a second one exits at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+    pid = os.getpid()
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if os.getpid() != pid:  # a forked child (log prefetch) inherited the handler: die of the signal as usual
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        if fired:  # again while cleaning up: stop now (worker processes end with their parent)
+            os.write(2, b"mapcheck: error: interrupted again, stopped at once\n")
+            os._exit(128 + signum)
+        fired.append(signum)
+        raise Interrupted(signum)
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:  # e.g. nohup or a background job: leave it ignored
+            old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OSError: what happened, to which path, what to do."""
+    path = exc.filename or "an output (the report under --out or the cache under --cache)"
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"no space left on device while writing {path}, free space or pass --out elsewhere"
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"{(exc.strerror or 'permission denied').lower()}: {path}, check its permissions or pass --out elsewhere"
+    return f"{exc.strerror or exc}: {path}, check the path"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (also when click would call sys.exit)."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = _debug_requested(args)
     try:
-        rv = cli.main(args=args, prog_name="mapcheck", standalone_mode=False)
+        with _signals_interrupt():
+            rv = cli.main(args=args, prog_name="mapcheck", standalone_mode=False)
         if isinstance(rv, int) and not isinstance(rv, bool):
             return rv  # click returns the code of a raised click.exceptions.Exit here
     except MapcheckError as exc:
@@ -91,7 +154,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         click.echo(f"mapcheck: error: {exc.message}", err=True)
         return exc.exit_code
-    except click.exceptions.Abort:
+    except Interrupted as exc:
+        what = "terminated (SIGTERM)" if exc.signum == signal.SIGTERM else "interrupted"
+        click.echo(f"mapcheck: error: {what}; the previous report is untouched, rerun to continue", err=True)
+        return 128 + exc.signum
+    except click.exceptions.Abort as exc:
+        if isinstance(exc.__cause__, KeyboardInterrupt):
+            click.echo("mapcheck: error: interrupted; the previous report is untouched, rerun to continue", err=True)
+            return 130
         click.echo("mapcheck: error: aborted", err=True)
         return 1
     except click.ClickException as exc:
@@ -104,9 +174,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         if debug:
             raise
-        click.echo(
-            f"mapcheck: error: {exc.strerror or exc}, {exc.filename or ''}, check the path".rstrip(", "), err=True
-        )
+        click.echo(f"mapcheck: error: {_os_error_line(exc)}", err=True)
         return 1
     except KeyboardInterrupt:
         click.echo("mapcheck: error: interrupted; nothing half-written was left behind", err=True)

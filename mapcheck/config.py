@@ -1,7 +1,7 @@
 """One validated configuration (TOML) with its defaults in code; ``mapcheck config show`` prints it.
 
-Sections and keys are fixed by ``DEFAULTS``: an unknown key or a value of the wrong type is an error that
-names the key. A user file only needs the keys it changes.
+Sections and keys are fixed by ``DEFAULTS``: an unknown key, a value of the wrong type or a value outside its
+range in ``BOUNDS`` is an error that names the key. A user file only needs the keys it changes.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -75,8 +76,85 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
-# Keys that change how a run is executed but never its results: left out of ``Config.digest``.
-NO_OUTPUT_EFFECT: frozenset[tuple[str, str]] = frozenset({("logs", "prefetch"), ("validate", "overlap_inference")})
+@dataclass(frozen=True)
+class Bound:
+    """The allowed values of one key: a finite number within ``lo``/``hi`` (each open or closed), or ``choices``."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] = ()
+
+    def ok(self, value: Any) -> bool:
+        """Whether ``value`` (already of the key's type) is allowed."""
+        if self.choices:
+            return value in self.choices
+        v = float(value)
+        if not math.isfinite(v):
+            return False
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            return False
+        return self.hi is None or (v < self.hi if self.hi_open else v <= self.hi)
+
+    def text(self) -> str:
+        """The range as a user reads it: ``> 0``, ``in [0, 1)``, ``one of a, b``."""
+        if self.choices:
+            return f"one of {', '.join(self.choices)}"
+        if self.lo is not None and self.hi is not None:
+            return f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        return f"{'<' if self.hi_open else '<='} {self.hi:g}" if self.hi is not None else "finite"
+
+
+def _pos(hi: float | None = None) -> Bound:
+    return Bound(0.0, hi, lo_open=True)
+
+
+def _nonneg(hi: float | None = None) -> Bound:
+    return Bound(0.0, hi)
+
+
+# The range of every numeric key (and of the keys with a fixed set of values), checked on load and merge. Numbers
+# must also be finite. The reasons: a zero resolution, decay or rate divides by zero; -1 Hz would mean every sweep;
+# log-odds are clamped to [-2, 3.5] per cell, so larger steps make no sense; angles are acute (0..90 deg).
+BOUNDS: dict[tuple[str, str], Bound] = {
+    ("map", "intersection_merge_m"): _nonneg(1000.0),
+    ("logs", "preset"): Bound(choices=("auto", "mapcheck", "autoware")),  # logs/roles.py PRESET_NAMES
+    ("logs", "max_gap_s"): _pos(3600.0),
+    ("logs", "max_pose_jump_m"): _pos(),
+    ("logs", "lookahead_s"): _nonneg(3600.0),
+    ("grid", "resolution_m"): _pos(100.0),
+    ("grid", "ahead_m"): _pos(),
+    ("grid", "behind_m"): _pos(),
+    ("grid", "side_m"): _pos(),
+    ("grid", "traffic_decay_s"): _pos(),
+    ("grid", "occupancy_hit_logodds"): _pos(10.0),
+    ("grid", "occupancy_miss_logodds"): Bound(-10.0, 0.0, hi_open=True),
+    ("model", "threads"): Bound(1.0, 1024.0),
+    ("model", "threshold"): Bound(0.0, 1.0, hi_open=True),  # 0 = the checkpoint's tuned threshold
+    ("lines", "merge_dist_m"): _nonneg(),
+    ("lines", "merge_angle_deg"): _nonneg(90.0),
+    ("lines", "merge_max_gap_m"): _nonneg(),
+    ("lines", "min_length_m"): _nonneg(),
+    ("associate", "angle_thresh_deg"): _pos(90.0),
+    ("associate", "search_margin_m"): _pos(),
+    ("validate", "inference_hz"): _pos(1000.0),  # above 1 kHz the schedule period rounds to 0 ns
+    ("validate", "moved_threshold_m"): _pos(),
+    ("validate", "max_range_m"): _pos(),
+}
+
+# A grid above this many cells is refused on load, before anything allocates (the checkpoint loader's limit too).
+MAX_GRID_CELLS = 1 << 26  # 8192 x 8192 cells; the default grid has 81,920
+_FRAME_CHANNELS = 10  # float32 channels of a fused frame (grid/fusion.py CHANNELS), for the size in GiB
+
+# Keys that change how a run is executed but never its results: left out of ``Config.digest``. model.threads sets
+# torch's thread count (validate's workers already split it between them); map.tolerant only decides whether a map
+# with errors is refused, the map it loads is the same.
+NO_OUTPUT_EFFECT: frozenset[tuple[str, str]] = frozenset(
+    {("logs", "prefetch"), ("validate", "overlap_inference"), ("model", "threads"), ("map", "tolerant")}
+)
 
 
 def _check(section: str, data: Mapping[str, Any], source: str) -> None:
@@ -98,6 +176,28 @@ def _check(section: str, data: Mapping[str, Any], source: str) -> None:
             raise ConfigError(
                 f"config key {section}.{key} must be {want.__name__}, got {type(value).__name__}", where=source
             )
+        bound = BOUNDS.get((section, key))
+        if bound is not None and not bound.ok(value):
+            raise ConfigError(
+                f"config key {section}.{key} = {value!r} is {'not allowed' if bound.choices else 'out of range'} "
+                f"(allowed: {bound.text()})",
+                where=source,
+                hint="fix the value or remove the key to use the default",
+            )
+
+
+def _check_grid_size(grid: Mapping[str, Any], source: str) -> None:
+    """Refuse a ``[grid]`` whose frames would not fit in memory, naming the size."""
+    res = float(grid["resolution_m"])
+    cells = (float(grid["ahead_m"]) + float(grid["behind_m"])) / res * (2 * float(grid["side_m"]) / res)
+    if cells > MAX_GRID_CELLS:
+        gib = cells * _FRAME_CHANNELS * 4 / 2**30
+        raise ConfigError(
+            f"config [grid] needs {cells:.3g} cells at {res:g} m ({gib:.3g} GiB per frame), above the "
+            f"{MAX_GRID_CELLS} cell limit",
+            where=source,
+            hint="use a coarser grid.resolution_m or smaller extents",
+        )
 
 
 @dataclass(frozen=True)
@@ -136,6 +236,8 @@ class Config:
             _check(section, data, source)
             for key, value in data.items():
                 values[section][key] = float(value) if isinstance(DEFAULTS[section][key], float) else value
+        if "grid" in overrides:
+            _check_grid_size(values["grid"], source)
         explicit = self.explicit | {(s, k) for s, d in overrides.items() for k in d}
         return Config(values, source, explicit)
 

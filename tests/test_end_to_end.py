@@ -47,7 +47,7 @@ def test_validate_writes_a_complete_deterministic_report(
     assert "report:" in out
     summary = json.loads((d / "r1" / "summary.json").read_text())
     assert set(summary["counts"]) == {"confirmed", "moved", "missing", "new", "unobserved"}
-    assert summary["inputs"]["logs"][0]["cached"] is False
+    assert json.loads((d / "r1" / "timing.json").read_text())["logs"][0]["cached"] is False
     assert len(summary["inputs"]["map"]["sha256"]) == 64
     fc = json.loads((d / "r1" / "changes.geojson").read_text())
     coords = np.array(
@@ -66,7 +66,7 @@ def test_validate_writes_a_complete_deterministic_report(
     # A rerun is served from the cache and gives the same report.
     assert main([*args, "--out", str(d / "r2")]) == 0
     again = json.loads((d / "r2" / "summary.json").read_text())
-    assert again["inputs"]["logs"][0]["cached"] is True
+    assert json.loads((d / "r2" / "timing.json").read_text())["logs"][0]["cached"] is True
     for name in ("changes.geojson",):
         assert (d / "r1" / name).read_bytes() == (d / "r2" / name).read_bytes()
     assert again["counts"] == summary["counts"] and again["issues"] == summary["issues"]
@@ -78,9 +78,9 @@ def test_cache_invalidates_when_map_or_config_changes(town: dict[str, Path], tmp
     cfg.write_text("[validate]\nmoved_threshold_m = 0.6\n")
     base = ["validate", str(town["log"]), "--cache", str(d / "cache"), "--quiet"]
     assert main([*base, "--map", str(town["stale"]), "--config", str(cfg), "--out", str(tmp_path / "a")]) == 0
-    assert json.loads((tmp_path / "a" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
+    assert json.loads((tmp_path / "a" / "timing.json").read_text())["logs"][0]["cached"] is False
     assert main([*base, "--map", str(town["world"] / "map.osm"), "--out", str(tmp_path / "b")]) == 0
-    assert json.loads((tmp_path / "b" / "summary.json").read_text())["inputs"]["logs"][0]["cached"] is False
+    assert json.loads((tmp_path / "b" / "timing.json").read_text())["logs"][0]["cached"] is False
     # the same weights with another threshold in the checkpoint's metadata are another model
     weights, sidecar = checkpoint_paths(DEFAULT_CHECKPOINT)
     ck = tmp_path / "ck" / "m.safetensors"
@@ -92,7 +92,7 @@ def test_cache_invalidates_when_map_or_config_changes(town: dict[str, Path], tmp
         meta["inference"]["threshold"] = threshold
         ck.with_suffix(".json").write_text(json.dumps(meta))
         assert main([*base, *same, "--out", str(tmp_path / f"m{k}")]) == 0
-        cached = json.loads((tmp_path / f"m{k}" / "summary.json").read_text())["inputs"]["logs"][0]["cached"]
+        cached = json.loads((tmp_path / f"m{k}" / "timing.json").read_text())["logs"][0]["cached"]
         assert cached is False
 
 

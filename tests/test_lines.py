@@ -114,7 +114,9 @@ def test_pca_recovers_line_on_exact_raster(angle: float, cx: float, cy: float, l
     assert len(segs) == 1
     s = segs[0]
     assert s.frame == "ego"
-    assert ang_diff(math.degrees(s.orientation_rad), angle) < 2.0
+    # a line about one cell wide is a staircase: its axis is known to about one cell over its length
+    tol_deg = max(2.0, 1.2 * math.degrees(math.atan(SPEC.resolution_m / length)))
+    assert ang_diff(math.degrees(s.orientation_rad), angle) < tol_deg
     assert endpoint_error(s, p0, p1) < 1.5 * SPEC.resolution_m
     assert 0.0 <= s.orientation_rad < math.pi
 

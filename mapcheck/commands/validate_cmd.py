@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from mapcheck.config import Config
-from mapcheck.errors import RunError
+from mapcheck.errors import InputError
 from mapcheck.validate.inputs import expand_logs
 
 COUNTED = ("moved", "missing", "new")
@@ -92,18 +92,26 @@ def validate_cmd(
     from mapcheck.validate.run import default_out_dir, validate
 
     if workers < 1:
-        raise RunError("--workers must be >= 1", hint="pass --workers 1 or more")
+        raise InputError(f"--workers must be >= 1, not {workers}", hint="pass --workers 1 or more")
     cfg = Config.load(config_path)
     out = Path(out_dir) if out_dir else default_out_dir()
-    res = validate(expand_logs(logs), map_path, out, model_path, cfg, workers, cache_dir, make_progress(quiet))
-    if write_fixed_map:
-        from mapcheck.report.fixed_map import write_fixed_map as wfm
+    # validate() checks that --out and --cache can be written before any log is processed, and writes
+    # fixed_map.osm into the report folder before it is swapped in (all of the new report, or none of it).
+    res = validate(
+        expand_logs(logs), map_path, out, model_path, cfg, workers, cache_dir, make_progress(quiet),
+        fixed_map=write_fixed_map,
+    )
+    from mapcheck.report.summary import log_issue_lines
 
-        wfm(map_path, res.findings, out / "fixed_map.osm", res.hdmap)
     click.echo(findings_table(res.findings))
+    for line in log_issue_lines(res.summary):  # one line per skipped or damaged log
+        click.echo(line)
     click.echo(f"report: {(out / 'report.html').resolve()}")
+    # exit codes (docs/reliability.md): 3 = --fail-on-change and a change was found; 4 = some logs were skipped
     if fail_on_change and any(f.finding in COUNTED for f in res.findings):
         raise click.exceptions.Exit(3)
+    if res.summary.get("skipped_logs"):
+        raise click.exceptions.Exit(4)
 
 
 COMMANDS: list[click.Command] = [validate_cmd]

@@ -45,16 +45,35 @@ def lon_centre(lons: Any) -> float:
     return float(c - 360.0 if c > 180.0 else c)
 
 
-def parse_origin(text: str) -> tuple[float, float]:
-    """'LAT,LON' -> (lat, lon) in degrees."""
+ORIGIN_HINT = "pass --origin LAT,LON (or set map.origin in the config) in degrees, latitude first, e.g. 49.0,8.4"
+
+
+def parse_origin(text: str, where: str | None = None) -> tuple[float, float]:
+    """'LAT,LON' -> (lat, lon) in degrees; ``where`` (the map file) goes into the error."""
     try:
         lat_s, lon_s = text.split(",")
         lat, lon = float(lat_s), float(lon_s)
     except ValueError as exc:
-        raise GeoError(f"invalid origin {text!r}", hint="use --origin LAT,LON, e.g. 49.0,8.4") from exc
+        raise GeoError(f"invalid origin {text!r} (expected LAT,LON)", where=where, hint=ORIGIN_HINT) from exc
     if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 85 and abs(lon) <= 180):
-        raise GeoError(f"origin {text!r} is out of range", hint="use --origin LAT,LON in degrees")
+        raise GeoError(
+            f"origin {text!r} is out of range (latitude {lat:g} must be within -85..85, longitude {lon:g} "
+            "within -180..180)",
+            where=where,
+            hint=ORIGIN_HINT,
+        )
     return lat, lon
+
+
+def local_only_error(map_path: str | Path) -> GeoError:
+    """The error for a map with only local coordinates where WGS84 output is needed (e.g. a validate report)."""
+    return GeoError(
+        "the map has only local coordinates (no lat/lon, no map_projector_info.yaml), so no WGS84 output "
+        "(changes.geojson) can be made",
+        where=str(map_path),
+        hint="set map.local_crs in the --config TOML (or pass --local-crs where the command has it) to the map "
+        f"frame's PROJ string or EPSG code, or put a {PROJECTOR_FILE} beside the map",
+    )
 
 
 def read_projector_info(map_path: Path) -> dict[str, Any] | None:
@@ -88,15 +107,27 @@ def _frame_from_projector(info: dict[str, Any], where: str, local_crs: str | Non
         grid = info.get("mgrs_grid")
         if not grid:
             raise MapError("MGRS projector file lacks mgrs_grid", where=where)
-        return MapFrame.mgrs(str(grid)[:5]), True
+        try:
+            return MapFrame.mgrs(str(grid)[:5]), True
+        except GeoError as exc:
+            raise GeoError(f"MGRS projector file: {exc.what}", where=where,
+                           hint="fix mgrs_grid (a 100 km square such as 54SUE)") from exc
     if kind in ("TransverseMercator", "LocalCartesianUTM", "LocalCartesian"):
         try:
             lat, lon = float(origin["latitude"]), float(origin["longitude"])
         except (KeyError, TypeError, ValueError) as exc:
             raise MapError(f"{kind} projector file lacks map_origin latitude/longitude", where=where) from exc
-        if kind == "LocalCartesianUTM":
-            return utm_offset_frame(lat, lon), False
-        return MapFrame.transverse_mercator(lat, lon), False
+        try:
+            if kind == "LocalCartesianUTM":
+                return utm_offset_frame(lat, lon), False
+            return MapFrame.transverse_mercator(lat, lon), False
+        except GeoError as exc:
+            raise GeoError(
+                f"{kind} projector file has map_origin latitude {lat:g}, longitude {lon:g}: out of range "
+                "(latitude within -85..85, longitude within -180..180)",
+                where=where,
+                hint="fix map_origin in the projector file, or pass --origin LAT,LON",
+            ) from exc
     if kind == "Local":
         return MapFrame.local(local_crs), True
     raise MapError(f"unknown projector_type {kind!r}", where=where, hint="use MGRS, TransverseMercator, Local")
@@ -109,7 +140,7 @@ def choose_frame(
     has_latlon = [n for n in osm.nodes.values() if _float(n.lat) is not None and _float(n.lon) is not None]
     has_local = [n for n in osm.nodes.values() if "local_x" in n.tags and "local_y" in n.tags]
     if origin:
-        lat, lon = parse_origin(origin)
+        lat, lon = parse_origin(origin, str(map_path))
         if not has_latlon and has_local:
             raise GeoError(
                 "--origin was given but the map has no lat/lon, only local coordinates",
@@ -143,7 +174,15 @@ def choose_frame(
         lons = np.array([float(n.lon) for n in has_latlon])
         lat0 = round(0.5 * (lats.min() + lats.max()), 3)
         lon0 = round(lon_centre(lons), 3)
-        return MapFrame.transverse_mercator(lat0, lon0), False, "bbox_centre"
+        try:
+            return MapFrame.transverse_mercator(lat0, lon0), False, "bbox_centre"
+        except GeoError as exc:
+            raise GeoError(
+                f"the map's nodes centre on latitude {lat0:g}, longitude {lon0:g}, outside the -85..85 latitude "
+                "a transverse Mercator map frame is made for",
+                where=str(map_path),
+                hint="fix the nodes' lat/lon, or " + ORIGIN_HINT,
+            ) from exc
     return MapFrame.local(local_crs), False, "empty"
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +29,53 @@ def _coords(geom: Any, fid: Any) -> list[list[float]]:
         if not isinstance(c, list) or len(c) < 2 or not all(isinstance(v, int | float) for v in c[:2]):
             raise ValueError(f"feature {fid}: positions must be [lon, lat]")
         if not all(math.isfinite(float(v)) for v in c[:2]) or abs(c[1]) > 90 or abs(c[0]) > 180:
-            raise ValueError(f"feature {fid}: position {c} is not a valid lon/lat")
+            raise ValueError(f"feature {fid}: position {c[:2]} is not a valid lon/lat")
         out.append([float(c[0]), float(c[1])])
     return out
+
+
+# JSON tokens that matter for nesting: a string (skipped whole; a key when a colon follows), a bracket, a comma.
+_TOKEN = re.compile(r'("(?:[^"\\]|\\.)*")(\s*:)?|[\[\]{},]')
+
+
+def _deepest(text: str) -> tuple[int, int, int | None]:
+    """(depth, offset, index of the feature holding it or None) of the most deeply nested point of a JSON text."""
+    depth = best = best_at = 0
+    key = ""  # the last key of the top-level object
+    feature: int | None = None  # inside the top-level "features" array: the index of the current feature
+    best_feature: int | None = None
+    for m in _TOKEN.finditer(text):
+        tok = m.group(0)
+        if m.group(1) is not None:
+            if m.group(2) and depth == 1:
+                key = m.group(1)
+        elif tok == ",":
+            if depth == 2 and feature is not None:
+                feature += 1
+        elif tok in "[{":
+            depth += 1
+            if depth == 2 and tok == "[" and key == '"features"':
+                feature = 0
+            if depth > best:
+                best, best_at, best_feature = depth, m.start(), feature if depth > 2 else None
+        else:
+            if depth == 2:
+                feature = None
+            depth -= 1
+    return best, best_at, best_feature
+
+
+def _nesting_error(text: str, path: Path) -> MapError:
+    """The MapError for a document json could not read for its depth, with the place of its deepest point."""
+    depth, at, feature = _deepest(text)
+    line = text.count("\n", 0, at) + 1
+    col = at - (text.rfind("\n", 0, at) + 1) + 1
+    in_feature = f" in feature {feature}" if feature is not None else ""
+    return MapError(
+        f"JSON nested {depth} levels deep{in_feature} (line {line}, column {col}), too deep to read",
+        where=str(path),
+        hint="a stop-line GeoJSON needs 6 levels (down to a position); fix the file or the tool that wrote it",
+    )
 
 
 def load_geojson(path: str | Path, origin: str = "") -> HDMap:
@@ -39,18 +84,28 @@ def load_geojson(path: str | Path, origin: str = "") -> HDMap:
     if not p.is_file():
         raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
     try:
-        doc = json.loads(p.read_text(encoding="utf-8-sig"))  # a UTF-8 BOM is allowed
+        text = p.read_text(encoding="utf-8-sig")  # a UTF-8 BOM is allowed
+        doc = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MapError(f"not valid JSON ({exc})", where=str(p), hint="pass a GeoJSON FeatureCollection") from exc
+    except RecursionError:
+        raise _nesting_error(text, p) from None
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection" or not isinstance(doc.get("features"), list):
         raise MapError("not a GeoJSON FeatureCollection", where=str(p), hint="pass a FeatureCollection of LineStrings")
     problems: list[MapProblem] = []
     raw: list[tuple[int, list[list[float]], dict[str, str]]] = []
     seen: set[int] = set()
     for k, feat in enumerate(doc["features"]):
-        props = feat.get("properties") or {} if isinstance(feat, dict) else {}
+        props = feat.get("properties") if isinstance(feat, dict) else None
+        if props is not None and not isinstance(props, dict):
+            problems.append(MapProblem("feature.invalid_properties", "error", "feature", k,
+                                       f"properties must be an object or null, got {type(props).__name__}"))
+            continue
+        props = props or {}
         fid = props.get("id", feat.get("id") if isinstance(feat, dict) else None)
         try:
+            if isinstance(fid, list | dict):  # never an id; and no repr of a deeply nested value
+                raise TypeError("an id is a number or a string")
             sid = int(str(fid))
         except (TypeError, ValueError):
             problems.append(MapProblem("feature.invalid_id", "error", "feature", k, f"feature {k} has no integer id"))
@@ -67,7 +122,7 @@ def load_geojson(path: str | Path, origin: str = "") -> HDMap:
         tags = {str(a): str(b) for a, b in props.items() if a not in ("id",) and not isinstance(b, dict | list)}
         raw.append((sid, coords, tags))
     if origin:
-        lat0, lon0 = parse_origin(origin)
+        lat0, lon0 = parse_origin(origin, str(p))
     elif raw:
         allc = np.array([c for _, cs, _ in raw for c in cs])
         lon0 = round(lon_centre(allc[:, 0]), 3)  # the shortest arc: right across the antimeridian too

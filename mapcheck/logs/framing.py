@@ -189,7 +189,8 @@ class _Framer:
 def run_frames(replay: ReplaySource, start_ns: int | None, end_ns: int | None, decode: bool) -> Iterator[SensorFrame]:
     """The frame loop (see module doc); ``decode=False`` skips cloud decoding (frames carry empty sweeps)."""
     f = _Framer(replay, decode)
-    roles = ["lidar", "pose", "tracks", "markings", "semantics"]
+    # The check pass (decode=False) times sweeps against poses only: tracks and ground layers are not read.
+    roles = ["lidar", "pose", "tracks", "markings", "semantics"] if decode else ["lidar", "pose"]
     stop_log = None if end_ns is None else end_ns + replay.lookahead_ns + replay.max_gap_ns
     # log time and header stamps can differ (clock offsets): start reading a margin early, never late
     start_log = None if start_ns is None else start_ns - 4 * (replay.lookahead_ns + replay.max_gap_ns)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -208,6 +209,40 @@ def channel_difference(expected: Sequence[str], got: Sequence[str]) -> str:
     return "; ".join(parts)
 
 
+_SIZE_MISMATCH = re.compile(
+    r"size mismatch for ([\w.]+): copying a param with shape torch\.Size\((\[[^\]]*\])\) from checkpoint, "
+    r"the shape in current model is torch\.Size\((\[[^\]]*\])\)"
+)
+_KEYS = re.compile(r"(Missing|Unexpected) key\(s\) in state_dict: ([^\n]*?)\.?\s*$", re.MULTILINE)
+
+
+def _one_line_weights_error(exc: ModelError, path: Path, cause: BaseException) -> ModelError:
+    """The several-line torch ``load_state_dict`` report as one line naming the first tensor that does not fit."""
+    w_path, m_path = checkpoint_paths(path)
+    text = str(cause)
+    sizes = _SIZE_MISMATCH.findall(text)
+    keys = _KEYS.findall(text)
+    if not sizes and not keys:
+        return ModelError(" ".join(exc.what.split()), where=exc.where, hint=exc.hint)
+    if sizes:
+        name, have, want = sizes[0]
+        what = f"tensor {name} is {have} in the weights but {want} for the model its metadata {m_path.name} describes"
+        more = len(sizes) - 1 + len(keys)
+    else:
+        kind, names = keys[0]
+        first = names.split(",")[0].strip().strip('"')
+        n = names.count(",") + 1
+        what = f"{kind.lower()} tensor {first} ({n} in all) for the model its metadata {m_path.name} describes"
+        more = len(keys) - 1
+    return ModelError(
+        f"checkpoint weights do not fit their metadata: {what}" + (f" ({more} more mismatch(es))" if more else ""),
+        where=str(w_path),
+        hint=f"restore the {m_path.name} saved with these weights, or delete it to use the copy embedded in "
+        "the weights file, or re-save the checkpoint with `mapcheck train`",
+    )
+
+
+
 def load_checkpoint(
     path: str | Path,
     *,
@@ -245,7 +280,8 @@ def load_checkpoint(
         _check_finite(state, str(w_path))
         model.load_state_dict(state, strict=True)
     except (SafetensorError, OSError, RuntimeError) as exc:
-        raise ModelError(f"checkpoint weights unreadable or mismatched ({exc})", where=str(w_path)) from exc
+        err = ModelError(f"checkpoint weights unreadable or mismatched ({exc})", where=str(w_path))
+        raise (_one_line_weights_error(err, w_path, exc) if "\n" in err.message else err) from exc
     model.to(device).eval()
     return Checkpoint(model, ck_channels, ck_spec, cfg, tcfg, meta, w_path)
 

@@ -43,6 +43,10 @@ def fold_batchnorm(model: StopLineUNet) -> StopLineUNet:
     return m
 
 
+def _load(path: Path, channels: Sequence[str] | None, spec: GridSpec | None) -> Checkpoint:
+    return load_checkpoint(path, channels=channels, spec=spec, device="cpu")
+
+
 class Predictor:
     """A loaded checkpoint ready for batched inference."""
 
@@ -65,7 +69,7 @@ class Predictor:
         self.checkpoint = (
             ckpt
             if isinstance(ckpt, Checkpoint)
-            else load_checkpoint(default_checkpoint(ckpt), channels=channels, spec=spec, device="cpu")
+            else _load(default_checkpoint(ckpt), channels, spec)
         )
         self.channels = self.checkpoint.channels
         self.spec = self.checkpoint.spec

@@ -19,6 +19,13 @@ from mapcheck.io import write_bytes_atomic
 from mapcheck.typing import FloatArray
 
 
+def check_fixed_map_source(map_path: str | Path) -> None:
+    """Raise MapError unless ``map_path`` is a map ``--write-fixed-map`` can rewrite (Lanelet2 OSM)."""
+    src = Path(map_path)
+    if src.suffix.lower() not in (".osm", ".xml"):
+        raise MapError("--write-fixed-map needs a Lanelet2 .osm map", where=str(src), hint="drop --write-fixed-map")
+
+
 def write_fixed_map(
     map_path: str | Path, findings: Sequence[Finding], out_path: str | Path, hdmap: HDMap | None = None
 ) -> int:
@@ -27,8 +34,7 @@ def write_fixed_map(
     ``hdmap`` is the map as the findings were made on (its frame converts their geometry); loaded if None.
     """
     src = Path(map_path)
-    if src.suffix.lower() not in (".osm", ".xml"):
-        raise MapError("--write-fixed-map needs a Lanelet2 .osm map", where=str(src), hint="drop --write-fixed-map")
+    check_fixed_map_source(src)
     hd = hdmap if hdmap is not None else load_map(src, tolerant=True)
     _check_no_entities(src)
     tree = ET.parse(src)

@@ -91,6 +91,47 @@ def _svg(findings: Sequence[Finding], size_px: int = 320) -> str:
     return "".join(parts)
 
 
+def _pct(v: Any) -> str:
+    return "" if v is None else f"{100 * float(v):.0f} %"
+
+
+def _logs_html(summary: dict[str, Any]) -> str:
+    """The "Logs" table (frames, duration, share of the drive on the map, skipped or not) and "Log issues"."""
+    logs = summary.get("inputs", {}).get("logs", [])
+    rows = []
+    for e in logs:
+        ov = e.get("overlap") or {}
+        near = ov.get("nearest_m")
+        skipped = e.get("skipped") or {}
+        rows.append(
+            "<tr>"
+            f"<td>{_e(e.get('name', ''))}</td><td>{_e(e.get('frames', ''))}</td><td>{_e(e.get('duration_s', ''))}</td>"
+            f"<td>{_e(_pct(ov.get('fraction')))}</td><td>{_e('' if near is None else f'{near:.0f}')}</td>"
+            f"<td>{_e(_pct(ov.get('gnss_fraction')))}</td>"
+            f"<td>{_e(skipped.get('reason', '') if skipped else 'used')}</td>"
+            "</tr>"
+        )
+    names = ("log", "frames", "duration s", "on the map", "nearest m", "GNSS on the map", "skipped")
+    head = "".join(f"<th>{h}</th>" for h in names)
+    issues = [i for i in summary.get("issues", []) if i.get("primitive") == "log"]
+    irows = [
+        "<tr>"
+        f"<td>{_e(i.get('log', ''))}</td><td>{_e(i.get('severity', ''))}</td><td>{_e(i.get('kind', ''))}</td>"
+        f"<td>{_e(i.get('topic') or '')}</td><td>{_e('' if i.get('time') is None else i['time'])}</td>"
+        f"<td>{_e(i.get('message', ''))}</td>"
+        "</tr>"
+        for i in issues
+    ]
+    ihead = "".join(f"<th>{h}</th>" for h in ("log", "severity", "kind", "topic", "time s", "message"))
+    return (
+        f'<h2>Logs</h2><table class="sortable" id="logs"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(rows)}</tbody></table>"
+        '<h2>Log issues</h2>'
+        + (f'<table class="sortable" id="log-issues"><thead><tr>{ihead}</tr></thead><tbody>{"".join(irows)}</tbody>'
+           "</table>" if irows else "<p>none</p>")
+    )
+
+
 def render_html(
     summary: dict[str, Any], findings: Sequence[Finding], snapshots: dict[str, bytes], title: str = "mapcheck report"
 ) -> str:
@@ -133,6 +174,7 @@ def render_html(
     legend = "".join(f'<span><span class="badge" style="background:{c}">{k}</span></span>' for k, c in COLORS.items())
     inputs = summary.get("inputs", {})
     logs = inputs.get("logs", [])
+    n_skipped = len(summary.get("skipped_logs", []))
     head = "".join(
         f"<th>{h}</th>"
         for h in (
@@ -153,13 +195,15 @@ def render_html(
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
         f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>"
         f"<h1>{_e(title)}</h1>"
-        f"<p>Map: <code>{_e(inputs.get('map', {}).get('path', ''))}</code> &middot; logs: {len(logs)} &middot; "
+        f"<p>Map: <code>{_e(inputs.get('map', {}).get('path', ''))}</code> &middot; logs: {len(logs)}"
+        f"{f' ({n_skipped} skipped)' if n_skipped else ''} &middot; "
         f"model: <code>{_e(summary.get('model', {}).get('name', ''))}</code></p>"
         f'<p id="counts" data-counts="{_e(meta)}">'
         + " ".join(f'<span class="badge" style="background:{COLORS[k]}">{_e(k)} {v}</span>' for k, v in counts.items())
         + "</p>"
         f'<h2>Findings</h2><table class="sortable" id="findings"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(rows)}</tbody></table>"
+        f"{_logs_html(summary)}"
         f'<h2>Intersections</h2><p class="legend">{legend} dashed = map, solid = observed</p>{"".join(drawings)}'
         f"<h2>Snapshots</h2>{''.join(snaps) or '<p>none</p>'}"
         f"<script>{_JS}</script></body></html>\n"

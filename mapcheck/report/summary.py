@@ -1,7 +1,10 @@
-"""summary.json: counts, inputs with hashes, model and config hashes, and an issues list.
+"""summary.json: counts, inputs with hashes, model and config hashes, an issues list and the skipped logs.
 
 The ``issues`` list has the shape of Autoware's lanelet2 map validator output (``issue_code``,
-``severity``, ``primitive``, ``id``, ``message``) so tools that parse that output read ours too.
+``severity``, ``primitive``, ``id``, ``message``) so tools that parse that output read ours too. It holds the
+findings that are not 'confirmed' and, after them, the logs' issues (``primitive`` "log", ``issue_code``
+"log.<kind>", plus ``log``, ``kind``, ``topic`` and ``time``). ``skipped_logs`` lists the logs the run did not
+use, each with the kind and the one-line reason.
 """
 
 from __future__ import annotations
@@ -60,6 +63,78 @@ def issues_list(findings: Sequence[Finding]) -> list[dict[str, Any]]:
     return out
 
 
+LOG_SEVERITY = {"info": "Info", "warning": "Warning", "error": "Error"}
+
+
+def log_issues_list(inputs: dict[str, Any]) -> list[dict[str, Any]]:
+    """Autoware-validator-shaped issues for the logs' issues (``inputs["logs"][k]["issues"]``), each naming its log."""
+    out = []
+    for entry in inputs.get("logs", []):
+        for i in entry.get("issues", []):
+            if not isinstance(i, dict):
+                i = {"kind": "unknown", "severity": "warning", "message": str(i)}
+            kind = str(i.get("kind") or "unknown")
+            out.append(
+                {
+                    "issue_code": f"log.{kind}",
+                    "severity": LOG_SEVERITY.get(str(i.get("severity")), "Warning"),
+                    "primitive": "log",
+                    "id": None,
+                    "log": entry.get("name"),
+                    "kind": kind,
+                    "message": str(i.get("message", "")),
+                    "topic": i.get("topic"),
+                    "time": i.get("time"),
+                }
+            )
+    return out
+
+
+def skipped_logs(inputs: dict[str, Any]) -> list[dict[str, Any]]:
+    """The logs the run did not use: ``{"log", "kind", "reason"}`` each (from ``inputs["logs"][k]["skipped"]``)."""
+    return [
+        {"log": e.get("name"), "kind": e["skipped"].get("kind"), "reason": e["skipped"].get("reason")}
+        for e in inputs.get("logs", [])
+        if isinstance(e.get("skipped"), dict)
+    ]
+
+
+def _short(text: str, limit: int = 160) -> str:
+    one = " ".join(str(text).split())
+    return one if len(one) <= limit else one[: limit - 3] + "..."
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def log_issue_lines(summary: dict[str, Any]) -> list[str]:
+    """One console line per skipped or damaged log (its warnings and errors), from a summary document.
+
+    ``"drive0.mcap: skipped: <reason>"``, ``"drive1.mcap: 1 error, 2 warnings (log_truncated: ...)"``.
+    """
+    skipped = {s.get("log"): s for s in summary.get("skipped_logs", [])}
+    by_log: dict[Any, list[dict[str, Any]]] = {}
+    for i in summary.get("issues", []):
+        if i.get("primitive") == "log" and i.get("severity") in ("Warning", "Error"):
+            by_log.setdefault(i.get("log"), []).append(i)
+    lines = []
+    for log in dict.fromkeys([*skipped, *by_log]):
+        skip = skipped.get(log)
+        rest = [i for i in by_log.get(log, []) if skip is None or i.get("kind") != skip.get("kind")]
+        n_err = sum(i["severity"] == "Error" for i in rest)
+        n_warn = len(rest) - n_err
+        counts = ", ".join(c for c in (_plural(n_err, "error") if n_err else "",
+                                        _plural(n_warn, "warning") if n_warn else "") if c)
+        first = next((i for i in rest if i["severity"] == "Error"), rest[0]) if rest else None
+        detail = f"{counts} ({first['kind']}: {_short(first['message'])})" if first is not None else ""
+        if skip is not None:
+            lines.append(f"{log}: skipped: {_short(str(skip.get('reason')), 240)}" + (f"; {detail}" if detail else ""))
+        else:
+            lines.append(f"{log}: {detail}")
+    return lines
+
+
 def summary_document(
     findings: Sequence[Finding],
     inputs: dict[str, Any],
@@ -81,7 +156,8 @@ def summary_document(
         "inputs": inputs,
         "model": model,
         "config_hash": config_hash,
-        "issues": issues_list(findings),
+        "issues": issues_list(findings) + log_issues_list(inputs),
+        "skipped_logs": skipped_logs(inputs),
     }
     if stages_s is not None:
         doc["stages_s"] = {k: round(v, 3) for k, v in stages_s.items()}

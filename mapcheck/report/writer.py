@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,9 +37,17 @@ def _dump(obj: Any) -> str:
 
 
 def write_report(
-    out_dir: str | Path, findings: Sequence[Finding], frame: MapFrame, info: ReportInputs
+    out_dir: str | Path,
+    findings: Sequence[Finding],
+    frame: MapFrame,
+    info: ReportInputs,
+    more: Callable[[Path], None] | None = None,
 ) -> dict[str, Any]:
-    """Write summary.json, changes.geojson, intersections/<id>.geojson and report.html into ``out_dir``."""
+    """Write summary.json, changes.geojson, intersections/<id>.geojson and report.html into ``out_dir``.
+
+    ``more`` is called with the staging folder after those files, to add files of its own (timing.json,
+    fixed_map.osm) before the folder is swapped in: the new report appears whole or not at all.
+    """
     summary = summary_document(findings, info.inputs, info.model, info.config_hash, info.stages_s, info.extra)
     with atomic_dir(out_dir) as tmp:
         (tmp / "summary.json").write_text(_dump(summary), encoding="utf-8")
@@ -49,4 +57,6 @@ def write_report(
         for iid, fc in intersection_feature_collections(findings, frame).items():
             (inter / f"{_safe_name(iid)}.geojson").write_text(_dump(fc), encoding="utf-8")
         (tmp / "report.html").write_text(render_html(summary, findings, info.snapshots), encoding="utf-8")
+        if more is not None:
+            more(tmp)
     return summary

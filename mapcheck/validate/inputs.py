@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from mapcheck.errors import InputNotFoundError
 from mapcheck.validate.digest import file_sha256
+
+_JOIN = re.compile(r"(?<!\\)\+")  # a "+" that is not escaped as "\+"
 
 
 @dataclass(frozen=True)
@@ -28,8 +31,24 @@ class LogInput:
         return hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
 
 
+def _split_spec(spec: str) -> list[str]:
+    r"""``a+b`` -> ``["a", "b"]``; ``\+`` is a literal plus (``x\+y`` -> ``["x+y"]``)."""
+    return [part.replace("\\+", "+") for part in _JOIN.split(spec)]
+
+
+def _glob(part: str) -> list[Path]:
+    p = Path(part)
+    if not p.is_absolute():
+        return sorted(Path().glob(part))
+    return sorted(Path(p.anchor).glob(str(p.relative_to(p.anchor))))
+
+
 def expand_logs(specs: Sequence[str]) -> list[LogInput]:
-    """Paths, globs, or ``@file`` lists of paths -> logs (a path with ``+`` joins split files into one log)."""
+    r"""Paths, globs, or ``@file`` lists of paths -> logs.
+
+    A path with ``+`` joins split files into one log (``a.mcap+b.mcap``), unless the path exists as given: then
+    it is one file or folder, ``+`` and all. ``\+`` is a literal plus (``run\+1.mcap``, ``p\+*.mcap``).
+    """
     out: list[LogInput] = []
     for spec in specs:
         if spec.startswith("@"):
@@ -38,15 +57,14 @@ def expand_logs(specs: Sequence[str]) -> list[LogInput]:
                 raise InputNotFoundError(f"log list not found: {listing}", hint="pass @FILE with one log per line")
             out += expand_logs([ln.strip() for ln in listing.read_text().splitlines() if ln.strip() and ln[0] != "#"])
             continue
-        parts = spec.split("+")
+        if "+" in spec and Path(spec).exists():  # a name with a plus in it, not split files
+            out.append(LogInput((Path(spec),)))
+            continue
+        parts = _split_spec(spec)
         paths: list[Path] = []
         for part in parts:
             if any(ch in part for ch in "*?["):
-                matches = (
-                    sorted(Path().glob(part))
-                    if not Path(part).is_absolute()
-                    else sorted(Path(Path(part).anchor).glob(str(Path(part).relative_to(Path(part).anchor))))
-                )
+                matches = _glob(part)
                 if not matches:
                     raise InputNotFoundError(f"no log matches {part!r}", hint="check the glob")
                 if len(parts) == 1:
@@ -56,7 +74,9 @@ def expand_logs(specs: Sequence[str]) -> list[LogInput]:
             else:
                 p = Path(part)
                 if not p.exists():
-                    raise InputNotFoundError(f"log not found: {p}", hint="check the LOG path")
+                    joined = f" (from {spec!r}: '+' joins split files; write \\+ for a literal plus)" \
+                        if len(parts) > 1 else ""
+                    raise InputNotFoundError(f"log not found: {p}{joined}", hint="check the LOG path")
                 paths.append(p)
         if paths:
             out.append(LogInput(tuple(paths)))

@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -19,33 +20,82 @@ from mapcheck.config import Config
 from mapcheck.detect.segments import Segment, Threshold, mask_to_segments, threshold_map
 from mapcheck.errors import LogError
 from mapcheck.grid.fusion import Fuser, GridFrame
+from mapcheck.logs.issues import ReplayIssue
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.typing import FloatArray
 from mapcheck.validate.inputs import LogInput
 from mapcheck.validate.snapshot import snapshot_png
 
+# Issue kinds of a validate run besides the replay's (mapcheck.logs.issues.ISSUE_KINDS): each skips its log.
+SKIP_KINDS: dict[str, str] = {
+    "log_unreadable": "the log cannot be replayed (not a log, no lidar/pose topic, no usable sweep); skipped",
+    "no_inference_frame": "the log is shorter than one inference period; skipped",
+    "no_map_overlap": "the drive is nowhere near the map (ego poses or GNSS fixes); skipped",
+}
+
+
+def issue_dict(issue: ReplayIssue) -> dict[str, Any]:
+    """A ReplayIssue as a structured issue: kind, severity, message, topic and time (s of its stamp, or None)."""
+    time_s = None if issue.stamp_ns is None else round(issue.stamp_ns * 1e-9, 3)
+    return {"kind": issue.kind, "severity": issue.severity, "message": issue.message, "topic": issue.topic,
+            "time": time_s}
+
+
+def make_issue(kind: str, message: str, severity: str = "error") -> dict[str, Any]:
+    """A structured issue of the run itself (no topic, no time), e.g. one of SKIP_KINDS."""
+    return {"kind": kind, "severity": severity, "message": message, "topic": None, "time": None}
+
+
+def as_issue(item: object) -> dict[str, Any]:
+    """A structured issue from a stored one.
+
+    A dict gets the missing fields; a string (a result cached before issues were structured) becomes kind
+    ``unknown`` with the string as its message.
+    """
+    if not isinstance(item, dict):
+        return make_issue("unknown", str(item), "warning")
+    t = item.get("time")
+    return {
+        "kind": str(item.get("kind") or "unknown"),
+        "severity": str(item.get("severity") or "warning"),
+        "message": str(item.get("message", "")),
+        "topic": None if item.get("topic") is None else str(item["topic"]),
+        "time": float(t) if isinstance(t, int | float) and not isinstance(t, bool) else None,
+    }
+
 
 @dataclass
 class LogResult:
-    """What one log contributed: frames with detections, snapshots, issues and stage timings."""
+    """What one log contributed: frames with detections, snapshots, issues and stage timings.
+
+    ``issues`` are structured (``issue_dict``); an issue of a SKIP_KINDS kind means the log is not used.
+    """
 
     log: str
     sha256: str
     frames: list[FrameDetections]
     snapshots: dict[int, Path] = field(default_factory=dict)  # PNG files on disk, so memory stays flat
-    issues: list[str] = field(default_factory=list)
+    issues: list[dict[str, Any]] = field(default_factory=list)
     stages_s: dict[str, float] = field(default_factory=dict)
     log_duration_s: float = 0.0
     cached: bool = False
     ego_trace: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) t_s, x_m, y_m per sweep
 
+    def skip_issue(self) -> dict[str, Any] | None:
+        """The first issue that makes this log skipped (a SKIP_KINDS kind), or None."""
+        return next((i for i in self.issues if i.get("kind") in SKIP_KINDS), None)
+
 
 @dataclass
 class ReplayStats:
-    """What a prediction pass learned about its log besides the predictions."""
+    """What a prediction pass learned about its log besides the predictions.
+
+    ``records`` are the replay's issues, structured (``issue_dict``); ``issues`` the same as one-line strings.
+    """
 
     duration_s: float = 0.0
     issues: list[str] = field(default_factory=list)
+    records: list[dict[str, Any]] = field(default_factory=list)
     stages_s: dict[str, float] = field(default_factory=lambda: {"replay_fusion": 0.0, "inference": 0.0, "lines": 0.0})
     frames: int = 0
     stopped: dict[int, tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
@@ -190,7 +240,8 @@ def _fuse_and_infer(
         if pending:
             yield from flush(pending)
         yield from flush([])  # what is still in flight
-        stats.issues = [str(i) for i in replay.issues]
+        stats.records = [issue_dict(i) for i in replay.issues]
+        stats.issues = [f"{i.kind}: {i.message}" for i in replay.issues]
         why = replay.run_issues.skipped_summary("sweeps")
     if last_ns is None:
         raise LogError(f"the log has no usable lidar sweeps{': ' + why if why else ''}", where=log.name,
@@ -207,22 +258,46 @@ def process_log(
     """Detections (map frame) of one log at ``validate.inference_hz``.
 
     A PNG snapshot per frame goes to ``snapshot_dir``, not into memory, so memory stays flat in log length.
+    A log that cannot be replayed (LogError) gives a result with no frames and a ``log_unreadable`` issue, and
+    one too short for an inference frame a ``no_inference_frame`` issue: the run goes on without them.
     """
     t_all = time.perf_counter()
     stats = ReplayStats()
     frames: list[FrameDetections] = []
     snaps: dict[int, Path] = {}
     snapshot_dir.mkdir(parents=True, exist_ok=True)
-    for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
-        t0 = time.perf_counter()
-        pose = g.map_T_ego.to_se2()
-        dets = tuple(s.transformed(pose, "map") for s in segs)
-        frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ()),
-                                      stats.moving.pop(g.stamp_ns, ())))
-        snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
-        snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
-        stats.stages_s["lines"] += time.perf_counter() - t0
+    issues: list[dict[str, Any]] = []
+    try:
+        for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
+            t0 = time.perf_counter()
+            pose = g.map_T_ego.to_se2()
+            dets = tuple(s.transformed(pose, "map") for s in segs)
+            frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ()),
+                                          stats.moving.pop(g.stamp_ns, ())))
+            snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
+            snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
+            stats.stages_s["lines"] += time.perf_counter() - t0
+    except LogError as exc:  # this log is skipped with its reason; the other logs go on
+        frames, snaps = [], {}
+        issues.append(make_issue("log_unreadable", exc.message))
+    trace = np.asarray(stats.ego_trace, dtype=np.float64).reshape(-1, 3)
+    if not frames and not issues:
+        issues.append(no_frame_issue(len(trace), trace_span_s(trace), float(config.get("validate", "inference_hz"))))
     stages = dict(stats.stages_s)
     stages["total"] = time.perf_counter() - t_all
-    trace = np.asarray(stats.ego_trace, dtype=np.float64).reshape(-1, 3)
-    return LogResult(log.name, log.sha256(), frames, snaps, stats.issues, stages, stats.duration_s, ego_trace=trace)
+    return LogResult(log.name, log.sha256(), frames, snaps, stats.records + issues, stages, stats.duration_s,
+                     ego_trace=trace)
+
+
+def trace_span_s(trace: FloatArray) -> float:
+    """Seconds between the first and the last sweep of an ego trace (0 when empty)."""
+    return float(trace[:, 0].max() - trace[:, 0].min()) if len(trace) else 0.0
+
+
+def no_frame_issue(sweeps: int, span_s: float, inference_hz: float) -> dict[str, Any]:
+    """The ``no_inference_frame`` issue of a log whose ``sweeps`` usable sweeps span ``span_s`` seconds."""
+    return make_issue(
+        "no_inference_frame",
+        f"no inference frame: {sweeps} usable lidar sweeps over {span_s:.1f} s, and the first inference frame "
+        f"comes {1.0 / inference_hz:.1f} s after the first sweep (validate.inference_hz = {inference_hz:g})",
+    )
