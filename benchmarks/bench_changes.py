@@ -89,7 +89,7 @@ def main() -> None:
             print(f"seed {seed}: simulated ({len(logs)} drives, {len(truth.get('changes', []))} changes)", flush=True)
             continue
         t0 = time.perf_counter()
-        res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, cache_dir=d / "cache")
+        res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, store=d / "store")
         wall = time.perf_counter() - t0
         s = score_findings(res.findings, truth)
         timing = json.loads((d / "report" / "timing.json").read_text())

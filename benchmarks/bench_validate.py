@@ -40,7 +40,7 @@ def main() -> None:
         simulate_drive(world, log, DriveConfig(duration_s=args.duration, seed=9, passes=2))
         print(f"simulated {args.duration:.0f} s in {time.perf_counter() - t0:.1f} s")
     t0 = time.perf_counter()
-    res = validate([LogInput((log,))], stale, work / "report", args.model, cache_dir=work / f"cache_{time.time_ns()}")
+    res = validate([LogInput((log,))], stale, work / "report", args.model, store=work / f"store_{time.time_ns()}")
     wall = time.perf_counter() - t0
     timing = json.loads((work / "report" / "timing.json").read_text())
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

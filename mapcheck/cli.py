@@ -132,7 +132,7 @@ def _signals_interrupt() -> Iterator[None]:
 
 def _os_error_line(exc: OSError) -> str:
     """One line for an OSError: what happened, to which path, what to do."""
-    path = exc.filename or "an output (the report under --out or the cache under --cache)"
+    path = exc.filename or "an output (the report under --out or the evidence store under --store)"
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return f"no space left on device while writing {path}, free space or pass --out elsewhere"
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):

@@ -149,6 +149,9 @@ BOUNDS: dict[tuple[str, str], Bound] = {
 MAX_GRID_CELLS = 1 << 26  # 8192 x 8192 cells; the default grid has 81,920
 _FRAME_CHANNELS = 10  # float32 channels of a fused frame (grid/fusion.py CHANNELS), for the size in GiB
 
+# Keys that only the decisions over all logs read (not one log's evidence): left out of ``Config.evidence_digest``.
+DECISION_ONLY: frozenset[tuple[str, str]] = frozenset({("validate", "moved_threshold_m"), ("validate", "max_range_m")})
+
 # Keys that change how a run is executed but never its results: left out of ``Config.digest``. model.threads sets
 # torch's thread count (validate's workers already split it between them); map.tolerant only decides whether a map
 # with errors is refused, the map it loads is the same.
@@ -255,5 +258,18 @@ class Config:
     def digest(self) -> str:
         """A stable hash of the values that can change outputs (for caches and reports)."""
         values = {s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT} for s, kv in self.values.items()}
+        blob = json.dumps(values, sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def evidence_digest(self) -> str:
+        """The hash of the values one log's evidence depends on (part of the evidence store's key).
+
+        ``digest`` without the keys only the decisions read: [map], [associate] and ``DECISION_ONLY``.
+        """
+        values = {
+            s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT and (s, k) not in DECISION_ONLY}
+            for s, kv in self.values.items()
+            if s not in ("map", "associate")
+        }
         blob = json.dumps(values, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]

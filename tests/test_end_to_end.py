@@ -72,15 +72,29 @@ def test_validate_writes_a_complete_deterministic_report(
     assert again["counts"] == summary["counts"] and again["issues"] == summary["issues"]
 
 
-def test_cache_invalidates_when_map_or_config_changes(town: dict[str, Path], tmp_path: Path) -> None:
+def test_store_reuses_evidence_across_maps_and_decision_settings(town: dict[str, Path], tmp_path: Path) -> None:
     d = town["dir"]
     cfg = tmp_path / "c.toml"
     cfg.write_text("[validate]\nmoved_threshold_m = 0.6\n")
-    base = ["validate", str(town["log"]), "--cache", str(d / "cache"), "--quiet"]
+    base = ["validate", str(town["log"]), "--store", str(d / "cache"), "--quiet"]
+
+    def cached(name: str) -> bool:
+        return bool(json.loads((tmp_path / name / "timing.json").read_text())["logs"][0]["cached"])
+
+    assert main([*base, "--map", str(town["stale"]), "--out", str(tmp_path / "s")]) == 0
+    # evidence does not depend on the map or on decision-only settings: another map or threshold reuses it
     assert main([*base, "--map", str(town["stale"]), "--config", str(cfg), "--out", str(tmp_path / "a")]) == 0
-    assert json.loads((tmp_path / "a" / "timing.json").read_text())["logs"][0]["cached"] is False
+    assert cached("a")
     assert main([*base, "--map", str(town["world"] / "map.osm"), "--out", str(tmp_path / "b")]) == 0
-    assert json.loads((tmp_path / "b" / "timing.json").read_text())["logs"][0]["cached"] is False
+    assert cached("b")
+    stale = json.loads((tmp_path / "s" / "summary.json").read_text())["counts"]
+    true = json.loads((tmp_path / "b" / "summary.json").read_text())["counts"]
+    assert stale != true  # decided against the map given, from the same evidence
+    # a setting the per-log work reads is another key: processed again
+    per_log = tmp_path / "p.toml"
+    per_log.write_text("[lines]\nmin_length_m = 1.2\n")
+    assert main([*base, "--map", str(town["stale"]), "--config", str(per_log), "--out", str(tmp_path / "p")]) == 0
+    assert not cached("p")
     # the same weights with another threshold in the checkpoint's metadata are another model
     weights, sidecar = checkpoint_paths(DEFAULT_CHECKPOINT)
     ck = tmp_path / "ck" / "m.safetensors"

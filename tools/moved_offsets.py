@@ -48,7 +48,7 @@ def main() -> None:
     decide.fit_observed = traced
     logs = [LogInput((p,)) for p in sorted(args.town.glob("drive*.mcap"))]
     with tempfile.TemporaryDirectory() as tmp:
-        validate(logs, args.town / "stale" / "map.osm", Path(tmp) / "report", args.model, cache_dir=args.town / "cache")
+        validate(logs, args.town / "stale" / "map.osm", Path(tmp) / "report", args.model, store=args.town / "store")
 
 
 if __name__ == "__main__":

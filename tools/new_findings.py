@@ -37,7 +37,7 @@ def main() -> None:
         deleted = [np.array(c["true"]["xy_m"]) for c in truth["changes"] if c["change"] == "deleted"]
         world = load_map(d / "world" / "map.osm")
         logs = [LogInput((p,)) for p in sorted(d.glob("drive*.mcap"))]
-        res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, cache_dir=d / "cache")
+        res = validate(logs, d / "stale" / "map.osm", d / "report", args.model, store=d / "store")
         known = [f for f in res.findings if f.finding in ("confirmed", "moved") and f.map_xy_m is not None]
         for f in res.findings:
             if f.finding != "new" or f.observed_xy_m is None:

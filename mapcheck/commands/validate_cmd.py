@@ -67,12 +67,13 @@ def make_progress(quiet: bool):  # type: ignore[no-untyped-def]
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None, help="TOML config.")
 @click.option("--workers", type=int, default=1, show_default=True, help="Logs processed in parallel.")
 @click.option(
+    "--store",
     "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False),
+    "store",
     default=None,
-    help="Per-log result cache (default <out>/../.mapcheck-cache).",
+    help="Evidence store, a folder or fsspec URL (default <out>/../store); logs already in it are not processed.",
 )
+@click.option("--scheduler", default=None, help="A running Dask scheduler (tcp://HOST:PORT): one task per log.")
 @click.option("--write-fixed-map", is_flag=True, help="Also write fixed_map.osm with the corrections applied.")
 @click.option("--fail-on-change", is_flag=True, help="Exit 3 when any moved/missing/new line is found.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
@@ -83,7 +84,8 @@ def validate_cmd(
     model_path: str | None,
     config_path: str | None,
     workers: int,
-    cache_dir: str | None,
+    store: str | None,
+    scheduler: str | None,
     write_fixed_map: bool,
     fail_on_change: bool,
     quiet: bool,
@@ -95,11 +97,11 @@ def validate_cmd(
         raise InputError(f"--workers must be >= 1, not {workers}", hint="pass --workers 1 or more")
     cfg = Config.load(config_path)
     out = Path(out_dir) if out_dir else default_out_dir()
-    # validate() checks that --out and --cache can be written before any log is processed, and writes
+    # validate() checks that --out and --store can be written before any log is processed, and writes
     # fixed_map.osm into the report folder before it is swapped in (all of the new report, or none of it).
     res = validate(
-        expand_logs(logs), map_path, out, model_path, cfg, workers, cache_dir, make_progress(quiet),
-        fixed_map=write_fixed_map,
+        expand_logs(logs), map_path, out, model_path, cfg, workers, store, make_progress(quiet),
+        fixed_map=write_fixed_map, scheduler=scheduler,
     )
     from mapcheck.report.summary import log_issue_lines
 

@@ -86,7 +86,7 @@ def run_demo(
     c = truth["counts"]
     say(f"stale map: {c['moved']} moved, {c['deleted']} deleted, {c['added']} added  -> {stale}")
     t2 = time.perf_counter()
-    res = validate(logs, stale, out_dir, model, config, cache_dir=work / "cache")
+    res = validate(logs, stale, out_dir, model, config, store=work / "store")
     say(f"validate: {len(logs)} logs in {time.perf_counter() - t2:.1f} s")
     score = score_findings(res.findings, truth)
     (Path(out_dir) / "demo_score.json").write_text(json.dumps(score, indent=1) + "\n", encoding="utf-8")

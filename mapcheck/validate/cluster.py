@@ -3,8 +3,9 @@
 ``--scheduler tcp://HOST:PORT`` uses a running cluster (``dask scheduler`` / ``dask worker``, or any deployment);
 without it, ``--workers N`` (N > 1) starts a local cluster of N single-threaded worker processes on 127.0.0.1.
 Each worker loads the model once (a per-process cache keyed by checkpoint path and threads); per-log work
-reads no map, so none is sent. A task replays its log (a local path, or an fsspec URL copied to the worker's
-temporary folder first), writes its evidence and snapshots to the store atomically and returns the key. A task
+reads no map, so none is sent. A task replays its log (a path the workers can read: a shared or mounted folder),
+writes its evidence and snapshots to the store (a shared folder or an fsspec URL) atomically and returns the
+key. A task
 that fails is retried ``retries`` times (a killed worker's task is rescheduled by Dask itself); after that the
 log is reported as skipped with the reason. A failed attempt leaves nothing in the store.
 """
@@ -12,9 +13,8 @@ log is reported as skipped with the reason. A failed attempt leaves nothing in t
 from __future__ import annotations
 
 import contextlib
-import shutil
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,40 +29,24 @@ def _predictor(model_path: str, threads: int) -> Any:  # noqa: ANN401 - a model.
     key = (model_path, threads)
     if key not in _PREDICTORS:
         from mapcheck.model.infer import Predictor
-        from mapcheck.validate.run import INFER_BATCH
+        from mapcheck.validate.pool import INFER_BATCH
 
         _PREDICTORS[key] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
     return _PREDICTORS[key]
 
 
-@contextlib.contextmanager
-def _local_copies(paths: Sequence[str], tmp: Path) -> Iterator[list[Path]]:
-    """Local paths of a log's parts: local files as they are, fsspec URLs copied into ``tmp``."""
-    import fsspec
-
-    out: list[Path] = []
-    for k, p in enumerate(paths):
-        if "://" not in p or p.startswith("file://"):
-            out.append(Path(p.removeprefix("file://")))
-            continue
-        dst = tmp / f"{k}-{p.rsplit('/', 1)[-1]}"
-        with fsspec.open(p, "rb") as src, dst.open("wb") as fh:
-            shutil.copyfileobj(src, fh, 1 << 20)
-        out.append(dst)
-    yield out
-
-
 def log_task(paths: Sequence[str], config_values: dict[str, Any], model_path: str, threads: int, store_url: str,
              key: str) -> dict[str, Any]:
     """One log on a worker: replay, detect, store the evidence; returns the key and the frame count."""
-    from mapcheck.validate.cache import result_doc
     from mapcheck.validate.inputs import LogInput
     from mapcheck.validate.process import process_log
+    from mapcheck.validate.resultdoc import result_doc
     from mapcheck.validate.store import EvidenceStore
 
     values = {**config_values, "logs": {**config_values["logs"], "prefetch": False}}  # workers fill the cores
-    with tempfile.TemporaryDirectory(prefix="mapcheck-task-") as tmp, _local_copies(paths, Path(tmp)) as local:
-        res = process_log(LogInput(tuple(local)), _predictor(model_path, threads), Config(values), Path(tmp) / "snaps")
+    with tempfile.TemporaryDirectory(prefix="mapcheck-task-") as tmp:
+        log = LogInput(tuple(Path(p) for p in paths))
+        res = process_log(log, _predictor(model_path, threads), Config(values), Path(tmp) / "snaps")
         snaps = {stamp: png.read_bytes() for stamp, png in res.snapshots.items()}
         EvidenceStore(store_url).write(key, result_doc(res), snaps)
     return {"key": key, "frames": len(res.frames)}

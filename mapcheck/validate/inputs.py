@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from mapcheck.errors import InputNotFoundError
+from mapcheck.errors import InputError, InputNotFoundError
 from mapcheck.validate.digest import file_sha256
 
 _JOIN = re.compile(r"(?<!\\)\+")  # a "+" that is not escaped as "\+"
@@ -43,6 +43,16 @@ def _glob(part: str) -> list[Path]:
     return sorted(Path(p.anchor).glob(str(p.relative_to(p.anchor))))
 
 
+def _local_url(spec: str) -> str:
+    """``file://`` URLs as paths; other URL schemes are refused with what to do."""
+    if spec.startswith("file://"):
+        return spec.removeprefix("file://")
+    raise InputError(
+        f"log URL {spec!r}: only local paths and file:// URLs are read",
+        hint="copy or mount the logs where validate and its workers can read them",
+    )
+
+
 def expand_logs(specs: Sequence[str]) -> list[LogInput]:
     r"""Paths, globs, or ``@file`` lists of paths -> logs.
 
@@ -51,6 +61,8 @@ def expand_logs(specs: Sequence[str]) -> list[LogInput]:
     """
     out: list[LogInput] = []
     for spec in specs:
+        if "://" in spec:
+            spec = _local_url(spec)
         if spec.startswith("@"):
             listing = Path(spec[1:])
             if not listing.is_file():

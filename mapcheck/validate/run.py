@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import datetime as dt
 import json
 import math
-import multiprocessing as mp
 import os
-import shutil
-import signal
-import sys
 import tempfile
-import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +21,13 @@ from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
-from mapcheck.validate.cache import cache_key, load_cached, save_cached, staging_dir
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
+from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.inputs import LogInput
 from mapcheck.validate.overlap import LogScreen
-from mapcheck.validate.process import LogResult, process_log
+from mapcheck.validate.pool import INFER_BATCH, process_logs, sweep_stale
+from mapcheck.validate.process import LogResult
+from mapcheck.validate.store import EvidenceStore, store_key
 
 
 @dataclass(frozen=True)
@@ -45,6 +39,7 @@ class ValidateResult:
     summary: dict[str, Any]
     results: list[LogResult]
     hdmap: HDMap
+    processed: list[str] = field(default_factory=list)  # the logs processed in this run (not from the store)
 
 
 def decision_params(config: Config) -> DecisionParams:
@@ -94,45 +89,6 @@ def _rates(meta: dict[str, Any]) -> DetectionRates:
     return DetectionRates()
 
 
-_WORKER: dict[str, Any] = {}
-INFER_BATCH = 4  # fastest per frame on the 2-core CPU (measured: 1 -> 29.8 ms, 4 -> 22.0 ms, 8 -> 29.6 ms)
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
-PARENT_POLL_S = 0.5
-
-
-def _exit_with_parent(parent_pid: int) -> None:
-    """End this worker once ``parent_pid`` is gone, even by SIGKILL: PR_SET_PDEATHSIG on Linux, a getppid poll."""
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(PARENT_POLL_S)
-        os._exit(1)
-
-    if os.getppid() != parent_pid:  # the parent died before the death signal was asked for
-        os._exit(1)
-    threading.Thread(target=watch, name="mapcheck-parent-watch", daemon=True).start()
-
-
-def _init_worker(model_path: str, threads: int, parent_pid: int) -> None:
-    # Ctrl-C reaches the whole process group: the parent stops the workers itself, and they die with it.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _exit_with_parent(parent_pid)
-    from mapcheck.model.infer import Predictor
-
-    _WORKER["predictor"] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
-
-
-def _work(log: LogInput, config_values: dict[str, Any], snapshot_dir: Path) -> LogResult:
-    # The workers already fill the cores: no replay process of their own (same results, logs.prefetch).
-    values = {**config_values, "logs": {**config_values["logs"], "prefetch": False}}
-    return process_log(log, _WORKER["predictor"], Config(values), snapshot_dir)
-
-
 def check_run_args(out: Path, cache: Path, workers: int = 1, fixed_map_of: str | Path | None = None) -> None:
     """InputError (naming the path) for an unwritable ``out``/``cache``, ``workers`` < 1 or a non-OSM fixed map."""
     if fixed_map_of is not None:
@@ -143,7 +99,7 @@ def check_run_args(out: Path, cache: Path, workers: int = 1, fixed_map_of: str |
         raise InputError(f"--workers must be >= 1, not {workers}", hint="pass --workers 1 or more")
     if out.exists() and not out.is_dir():
         raise InputError("the report folder is a file", where=str(out), hint="pass --out a folder")
-    checks = ((out, out.parent, "the report folder", "--out"), (cache, cache, "the cache", "--cache"))
+    checks = ((out, out.parent, "the report folder", "--out"), (cache, cache, "the evidence store", "--store"))
     for folder, probe, what, flag in checks:
         try:
             probe.mkdir(parents=True, exist_ok=True)
@@ -154,19 +110,6 @@ def check_run_args(out: Path, cache: Path, workers: int = 1, fixed_map_of: str |
             ) from exc
 
 
-def sweep_stale(cache: Path, before: float) -> None:
-    """Remove the staging and temp folders a killed run left in ``cache``: those with nothing newer than ``before``."""
-    if not cache.is_dir():
-        return
-    for d in [*cache.glob(".*.staging"), *cache.glob(".*.tmp")]:
-        try:
-            newest = max([d.stat().st_mtime, *(q.stat().st_mtime for q in d.rglob("*"))])
-        except OSError:
-            continue
-        if d.is_dir() and newest < before:
-            shutil.rmtree(d, ignore_errors=True)
-
-
 def validate(
     logs: Sequence[LogInput],
     map_path: str | Path,
@@ -174,16 +117,21 @@ def validate(
     model: str | Path | None = None,
     config: Config | None = None,
     workers: int = 1,
-    cache_dir: str | Path | None = None,
+    store: str | Path | None = None,
     progress: Callable[[str, float], None] | None = None,
     hdmap: HDMap | None = None,
     fixed_map: bool = False,
+    scheduler: str | None = None,
+    retries: int = 2,
 ) -> ValidateResult:
     """Replay, detect, associate and decide over ``logs``; write the report to ``out_dir`` atomically.
 
-    The report folder holds summary.json, changes.geojson, intersections/, report.html, timing.json (run facts:
-    stage times, which logs came from the cache) and, with ``fixed_map``, fixed_map.osm; all of it is swapped in
-    at once. Unwritable ``out_dir``/``cache_dir`` or ``workers`` < 1 raise InputError before any log is processed.
+    Per-log evidence goes to the evidence ``store`` (default ``<out>/../store``), keyed by log, model and config:
+    a log already there is not processed again. With ``scheduler`` the logs are Dask tasks on that cluster
+    (retried ``retries`` times, then skipped with the reason); else ``workers`` local processes. The report folder
+    holds summary.json, changes.geojson, intersections/, report.html, timing.json (run facts: stage times, which
+    logs came from the store) and, with ``fixed_map``, fixed_map.osm; all of it is swapped in at once. Unwritable
+    ``out_dir``/``store`` or ``workers`` < 1 raise InputError before any log is processed.
     """
     from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
     from mapcheck.model.infer import Predictor
@@ -191,33 +139,56 @@ def validate(
     cfg = config or Config.default()
     t_start, run_started = time.perf_counter(), time.time()
     out = Path(out_dir) if out_dir is not None else default_out_dir()
-    cache = Path(cache_dir) if cache_dir is not None else out.parent / ".mapcheck-cache"
-    check_run_args(out, cache, workers, map_path if fixed_map else None)
+    st = EvidenceStore(store if store is not None else out.parent / "store")
+    check_run_args(out, Path(st.root) if st.local else out.parent, workers, map_path if fixed_map else None)
     hd = hdmap or load_map(map_path, cfg)
     map_sha = file_sha256(Path(map_path))
     model_path = default_checkpoint(model)
-    threads = int(cfg.get("model", "threads"))
-    predictor = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
+    predictor = Predictor(model_path, threads=int(cfg.get("model", "threads")), batch_size=INFER_BATCH)
     grid_spec_for(cfg, predictor.spec)  # a config [grid] the checkpoint does not share is an error
     model_sha = checkpoint_sha256(*checkpoint_paths(predictor.checkpoint.path))
-    sweep_stale(cache, run_started)
-    keys = {lg: cache_key(lg.sha256(), map_sha, model_sha, cfg.digest()) for lg in logs}
+    sink = StoreSink(st)
+    sweep_stale(sink.staging_root, run_started)
+    keys = {lg: store_key(lg.sha256(), model_sha, cfg.evidence_digest()) for lg in logs}
     results: dict[LogInput, LogResult] = {}
     todo = []
     screen = LogScreen(hd, str(map_path), cfg)  # the per-log skip policy (validate/overlap.py)
     for lg in logs:
         far = screen.precheck(lg)  # its GNSS fixes put the drive far from the map: not processed
-        if far is not None:
-            results[lg] = far
-            continue
-        hit = load_cached(cache, keys[lg])
+        hit = far if far is not None else sink.load(keys[lg])
         if hit is not None:
             results[lg] = hit
             if progress:
                 progress(lg.name, 1.0)
         else:
             todo.append(lg)
-    results.update(_process(todo, predictor, model_path, cfg, workers, cache, keys, progress))
+    try:
+        if scheduler is not None:
+            results.update(_on_cluster(todo, keys, sink, cfg, model_path, scheduler, retries, progress))
+        else:
+            results.update(process_logs(todo, predictor, model_path, cfg, workers, sink, keys, progress))
+        return _decide_and_report(logs, results, screen, hd, (map_path, map_sha), predictor, model_sha, cfg, out,
+                                  fixed_map, todo, t_start)
+    finally:
+        sink.close()
+
+
+def _decide_and_report(
+    logs: Sequence[LogInput],
+    results: dict[LogInput, LogResult],
+    screen: LogScreen,
+    hd: HDMap,
+    map_id: tuple[str | Path, str],
+    predictor: StopLinePredictor,
+    model_sha: str,
+    cfg: Config,
+    out: Path,
+    fixed_map: bool,
+    todo: Sequence[LogInput],
+    t_start: float,
+) -> ValidateResult:
+    """Screen the logs, decide over the kept ones and write the report folder."""
+    map_path, map_sha = map_id
     ordered = [results[lg] for lg in logs]
     kept = screen.apply(logs, results)  # unreadable, off the map, no frame: skipped; none usable: InputError
     t0 = time.perf_counter()
@@ -238,7 +209,7 @@ def validate(
             _write_fixed_map(map_path, findings, tmp / "fixed_map.osm", hd)
 
     summary = write_report(out, findings, hd.frame, info, more)
-    return ValidateResult(out, findings, summary, ordered, hd)
+    return ValidateResult(out, findings, summary, ordered, hd, [lg.name for lg in todo])
 
 
 def _write_fixed_map(map_path: str | Path, findings: Sequence[Finding], path: Path, hd: HDMap) -> None:
@@ -270,83 +241,6 @@ def _timing(logs: Sequence[LogInput], ordered: Sequence[LogResult], t_decide: fl
         "wall_s": round(time.perf_counter() - t_start, 3),
         "logs": [{"name": lg.name, "cached": r.cached} for lg, r in zip(logs, ordered, strict=True)],
     }
-
-
-def _process(
-    todo: Sequence[LogInput],
-    predictor: StopLinePredictor,
-    model_path: Path,
-    cfg: Config,
-    workers: int,
-    cache: Path,
-    keys: dict[LogInput, str],
-    progress: Callable[[str, float], None] | None,
-) -> dict[LogInput, LogResult]:
-    """Process the logs not in the cache (in ``workers`` processes when more than one), caching each result."""
-    results: dict[LogInput, LogResult] = {}
-    if workers > 1 and len(todo) > 1:
-        ctx = mp.get_context("spawn")
-        per = max(1, int(cfg.get("model", "threads")) // workers)
-        initargs = (str(model_path), per, os.getpid())
-        pool = ProcessPoolExecutor(min(workers, len(todo)), ctx, _init_worker, initargs)
-        futs: dict[LogInput, Future[LogResult]] = {}
-        try:
-            values = {k: dict(v) for k, v in cfg.values.items()}
-            with _sigint_ignored():  # the workers start (on submit) ignoring Ctrl-C, which is the parent's
-                for lg in todo:
-                    futs[lg] = pool.submit(_work, lg, values, staging_dir(cache, keys[lg]))
-            for lg in todo:
-                results[lg] = save_cached(cache, keys[lg], futs[lg].result())
-                if progress:
-                    progress(lg.name, 1.0)
-        except BaseException:  # interrupted (SIGINT/SIGTERM) or a log failed: stop now, leave no staging behind
-            _stop_pool(pool, futs.values())
-            _remove_staging(cache, [keys[lg] for lg in todo])
-            raise
-        pool.shutdown()
-    else:
-        for lg in todo:
-            cb = (lambda f, name=lg.name: progress(name, f)) if progress else None
-            try:
-                res = process_log(lg, predictor, cfg, staging_dir(cache, keys[lg]), cb)
-            except BaseException:
-                _remove_staging(cache, [keys[lg]])
-                raise
-            results[lg] = save_cached(cache, keys[lg], res)
-    return results
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored in the block (main thread only): processes started there inherit that through exec."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
-def _stop_pool(pool: ProcessPoolExecutor, futs: Iterable[Future[LogResult]]) -> None:
-    """Cancel the logs not started and end the worker processes now, without waiting for the running ones."""
-    for f in futs:
-        f.cancel()
-    procs = list((pool._processes or {}).values())  # no public way to reach them before Python 3.14
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        p.join(5.0)
-        if p.is_alive():
-            p.kill()
-            p.join(1.0)
-
-
-def _remove_staging(cache: Path, keys: Iterable[str]) -> None:
-    for key in keys:
-        shutil.rmtree(staging_dir(cache, key), ignore_errors=True)
 
 
 def _decisive_snapshots(findings: Sequence[Finding], results: Sequence[LogResult]) -> dict[str, bytes]:
@@ -386,3 +280,31 @@ def _inputs(
             for lg in logs
         ],
     }
+
+
+def _on_cluster(
+    todo: Sequence[LogInput],
+    keys: dict[LogInput, str],
+    sink: StoreSink,
+    cfg: Config,
+    model_path: Path,
+    scheduler: str,
+    retries: int,
+    progress: Callable[[str, float], None] | None,
+) -> dict[LogInput, LogResult]:
+    """The logs as Dask tasks on ``scheduler``; a log whose task failed gets a result that skips it."""
+    from mapcheck.validate.cluster import run_tasks
+    from mapcheck.validate.process import make_issue
+
+    if not todo:
+        return {}
+    jobs = [(lg.name, [str(p) for p in lg.paths], keys[lg]) for lg in todo]
+    failed = run_tasks(jobs, cfg, str(model_path), sink.store.url, scheduler, retries=retries, progress=progress)
+    out: dict[LogInput, LogResult] = {}
+    for lg in todo:
+        res = None if lg.name in failed else sink.load(keys[lg])
+        if res is None:
+            reason = failed.get(lg.name, "its task wrote no evidence")
+            res = LogResult(lg.name, lg.sha256(), [], issues=[make_issue("log_unreadable", reason)])
+        out[lg] = replace(res, cached=False)
+    return out

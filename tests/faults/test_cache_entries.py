@@ -1,4 +1,4 @@
-"""A cache entry whose result.json is valid JSON of the wrong shape is a miss, not an error on every rerun.
+"""A stored entry whose result document is of the wrong shape is a miss, not an error on every rerun.
 
 Also: a checkpoint whose JSON metadata does not fit its weights is a one-line ModelError naming the tensor.
 """
@@ -16,8 +16,9 @@ import pytest
 from mapcheck.changes.evidence import FrameDetections
 from mapcheck.detect.segments import Segment
 from mapcheck.geo import SE2
-from mapcheck.validate.cache import load_cached, save_cached
+from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.process import LogResult
+from mapcheck.validate.store import EvidenceStore
 
 KEY = "0123456789abcdef0123456789abcdef"
 ISSUE = {"kind": "pose_gap", "severity": "warning", "message": "one issue", "topic": "/pose", "time": 1.5}
@@ -36,15 +37,14 @@ def _result(tmp_path: Path) -> LogResult:
                      ego_trace=np.array([[0.0, 1.0, 2.0], [0.1, 2.0, 2.0]]))
 
 
-def _saved(tmp_path: Path) -> Path:
-    cache = tmp_path / "cache"
-    save_cached(cache, KEY, _result(tmp_path))
-    return cache
+def _saved(tmp_path: Path) -> StoreSink:
+    sink = StoreSink(EvidenceStore(tmp_path / "store"))
+    sink.save(KEY, _result(tmp_path))
+    return sink
 
 
 def test_a_saved_entry_loads_back(tmp_path: Path) -> None:
-    cache = _saved(tmp_path)
-    hit = load_cached(cache, KEY)
+    hit = _saved(tmp_path).load(KEY)
     assert hit is not None and hit.cached and hit.issues == [ISSUE] and hit.log_duration_s == 12.5
     assert [f.stamp_ns for f in hit.frames] == [1000, 2000] and hit.frames[0].map_T_ego == SE2(1.0, 2.0, 0.5)
     assert hit.frames[0].detections[0].score == pytest.approx(0.9) and set(hit.snapshots) == {1000}
@@ -112,14 +112,17 @@ EDITS: dict[str, Callable[[Any], Any]] = {
 
 
 @pytest.mark.parametrize("name", sorted(EDITS))
-def test_a_wrongly_shaped_entry_is_a_miss(tmp_path: Path, name: str) -> None:
-    cache = _saved(tmp_path)
-    p = cache / KEY / "result.json"
-    p.write_text(json.dumps(EDITS[name](json.loads(p.read_text()))))
-    assert load_cached(cache, KEY) is None
+def test_a_wrongly_shaped_entry_is_a_miss(tmp_path: Path, name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    sink = _saved(tmp_path)
+    got = sink.store.read(KEY)
+    assert got is not None
+    edited = EDITS[name](json.loads(json.dumps(got[0])))
+    with monkeypatch.context() as m:  # the store hands back a document of the wrong shape
+        m.setattr(sink.store, "read", lambda key: (edited, {}))
+        assert sink.load(KEY) is None
     # the rerun overwrites the entry and then hits it
-    save_cached(cache, KEY, _result(tmp_path / "again"))
-    assert load_cached(cache, KEY) is not None
+    sink.save(KEY, _result(tmp_path / "again"))
+    assert sink.load(KEY) is not None
 
 
 # ---- a checkpoint JSON that does not fit its weights (mapcheck/model/infer.py) --------------------------------------

@@ -15,8 +15,10 @@ import pytest
 
 from mapcheck.cli import main
 from mapcheck.model.checkpoint import DEFAULT_CHECKPOINT, checkpoint_paths
-from mapcheck.validate.cache import load_cached, save_cached
+from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.process import LogResult
+from mapcheck.validate.resultdoc import result_doc
+from mapcheck.validate.store import EvidenceStore
 from tests.faults.test_map_overlap import _map, _validate
 from tests.logs.helpers import write_log
 
@@ -120,15 +122,16 @@ def test_every_log_unreadable_is_one_input_error(
     assert not (tmp_path / "out").exists()
 
 
-def test_old_cache_entries_with_string_issues_still_load(tmp_path: Path) -> None:
+def test_stored_entries_with_string_issues_still_load(tmp_path: Path) -> None:
     res = LogResult("a.mcap", "0" * 64, [], issues=[{"kind": "sweep_gap", "severity": "warning", "message": "gap",
                                                      "topic": "/points", "time": 12.5}])
-    save_cached(tmp_path, "k", res)
-    assert load_cached(tmp_path, "k").issues == res.issues  # type: ignore[union-attr]
-    doc = json.loads((tmp_path / "k" / "result.json").read_text())
+    sink = StoreSink(EvidenceStore(tmp_path))
+    sink.save("k0", res)
+    assert sink.load("k0").issues == res.issues  # type: ignore[union-attr]
+    doc = result_doc(res)
     doc["issues"] = ["ReplayIssue(kind='sweep_gap', severity='warning', message='gap')"]
-    (tmp_path / "k" / "result.json").write_text(json.dumps(doc))
-    old = load_cached(tmp_path, "k")
+    sink.store.write("k0", doc, {})
+    old = sink.load("k0")
     assert old is not None and old.issues == [{"kind": "unknown", "severity": "warning", "message": doc["issues"][0],
                                                "topic": None, "time": None}]
 

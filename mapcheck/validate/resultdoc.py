@@ -1,16 +1,12 @@
-"""The per-log result cache: ``cache_dir/<key>/`` keyed by log, map, model and config digests.
+"""One log's result as a JSON-ready document and back (what the evidence store holds), checked on the way in.
 
-A rerun after a crash, or with more logs, only processes what changed. An entry holds the frames' detections
-(map frame), the ego poses and small PNG snapshots of grid and prediction; it is written atomically.
+The document holds the frames' detections (map frame), the ego poses, the vehicles stopped and moving, the
+log's issues, stage times and duration; ``parse_result`` refuses (ValueError) a document of another shape, so a
+damaged store entry is a miss.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -19,29 +15,17 @@ import numpy as np
 from mapcheck.changes.evidence import FrameDetections
 from mapcheck.detect.segments import Segment
 from mapcheck.geo import SE2
-from mapcheck.io import atomic_dir
 from mapcheck.validate.process import LogResult, as_issue
 
-CACHE_VERSION = "5"
 T = TypeVar("T")
-
-
-def cache_key(log_sha: str, map_sha: str, model_sha: str, config_hash: str) -> str:
-    """The cache key of one log's result."""
-    return hashlib.sha256(f"{CACHE_VERSION}|{log_sha}|{map_sha}|{model_sha}|{config_hash}".encode()).hexdigest()[:32]
 
 
 def _seg_json(s: Segment) -> list[float]:
     return [*s.p_start.tolist(), *s.p_end.tolist(), s.score]
 
 
-def staging_dir(cache_dir: Path, key: str) -> Path:
-    """Where a log's snapshots are written while it is processed (moved into the entry by ``save_cached``)."""
-    return cache_dir / f".{key}.staging"
-
-
 def result_doc(res: LogResult) -> dict[str, Any]:
-    """A log result as the JSON document of a cache entry (result.json); snapshots are not in it."""
+    """A log result as its JSON-ready document (what a store entry holds); snapshots are not in it."""
     return {
         "log": res.log,
         "sha256": res.sha256,
@@ -62,22 +46,8 @@ def result_doc(res: LogResult) -> dict[str, Any]:
     }
 
 
-def save_cached(cache_dir: Path, key: str, res: LogResult) -> LogResult:
-    """Store a log result atomically; its snapshot files move into the entry. Returns it with the new paths."""
-    with atomic_dir(cache_dir / key) as tmp:
-        doc = result_doc(res)
-        (tmp / "result.json").write_text(json.dumps(doc), encoding="utf-8")
-        snap_dir = tmp / "snapshots"
-        snap_dir.mkdir()
-        for png in res.snapshots.values():
-            os.replace(png, snap_dir / png.name)
-    shutil.rmtree(staging_dir(cache_dir, key), ignore_errors=True)
-    final = cache_dir / key / "snapshots"
-    return dataclasses.replace(res, snapshots={s: final / p.name for s, p in res.snapshots.items()})
-
-
 class _BadEntryError(ValueError):
-    """A result.json that is valid JSON but not of the shape ``save_cached`` writes."""
+    """A result document that is valid JSON but not of the shape ``result_doc`` writes."""
 
 
 def _num(v: object) -> float:
@@ -120,12 +90,6 @@ def _frame(log: str, f: object) -> FrameDetections:
     )
 
 
-def _parse(doc: object, cache_dir: Path, key: str) -> LogResult:
-    """The LogResult of a cache entry's result.json (its snapshots from the entry's folder)."""
-    snaps = {int(q.stem): q for q in sorted((cache_dir / key / "snapshots").glob("*.png")) if q.stem.isdigit()}
-    return parse_result(doc, snaps)
-
-
 def parse_result(doc: object, snapshots: dict[int, Path]) -> LogResult:
     """The LogResult of a result document; a ValueError (_BadEntryError, Segment's, SE2's) when mis-shaped."""
     if not isinstance(doc, dict):
@@ -145,14 +109,3 @@ def parse_result(doc: object, snapshots: dict[int, Path]) -> LogResult:
         cached=True,
         ego_trace=np.asarray(_rows(doc.get("ego_trace", []), 3), dtype=np.float64).reshape(-1, 3),
     )
-
-
-def load_cached(cache_dir: Path, key: str) -> LogResult | None:
-    """A cached result, or None (a miss, so the log is processed again) when absent, unreadable or mis-shaped."""
-    p = cache_dir / key / "result.json"
-    if not p.is_file():
-        return None
-    try:
-        return _parse(json.loads(p.read_text(encoding="utf-8")), cache_dir, key)
-    except (OSError, ValueError, RecursionError):  # json, _BadEntryError, Segment/SE2 refusals are ValueErrors
-        return None
