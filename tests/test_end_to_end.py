@@ -159,3 +159,20 @@ def test_parallel_workers_give_the_same_report(town: dict[str, Path], tmp_path: 
     assert main([*base, "--out", str(tmp_path / "two"), "--cache", str(tmp_path / "c2"), "--workers", "2"]) == 0
     assert (tmp_path / "one" / "changes.geojson").read_bytes() == (tmp_path / "two" / "changes.geojson").read_bytes()
     assert not list((tmp_path / "c2").glob(".*staging"))
+
+
+def test_a_second_night_reports_what_changed_since_the_first(town: dict[str, Path], tmp_path: Path) -> None:
+    base = ["validate", str(town["log"]), "--store", str(town["dir"] / "cache"), "--quiet"]
+    assert main([*base, "--map", str(town["stale"]), "--out", str(tmp_path / "reports" / "2026-12-01")]) in (0, 3)
+    first = json.loads((tmp_path / "reports" / "2026-12-01" / "summary.json").read_text())["history"]
+    changes = [r for r in first["findings"] if r["status"] == "new"]
+    assert changes and first["previous_report"] is None
+    # the next night, against the true map: the stale map's changes are resolved
+    assert main([*base, "--map", str(town["world"] / "map.osm"), "--out", str(tmp_path / "reports" / "2026-12-02")]) \
+        in (0, 3)
+    second = json.loads((tmp_path / "reports" / "2026-12-02" / "summary.json").read_text())["history"]
+    assert second["previous_report"] == "2026-12-01"
+    statuses = {r["key"]: r["status"] for r in second["findings"]}
+    assert any(statuses[r["key"]] == "resolved" for r in changes if r["key"].startswith("line:"))
+    html = (tmp_path / "reports" / "2026-12-02" / "report.html").read_text()
+    assert html.index("Since last night") < html.index("<h2>Findings</h2>")

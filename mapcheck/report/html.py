@@ -201,10 +201,30 @@ def render_html(
         f'<p id="counts" data-counts="{_e(meta)}">'
         + " ".join(f'<span class="badge" style="background:{COLORS[k]}">{_e(k)} {v}</span>' for k, v in counts.items())
         + "</p>"
+        f"{_since_html(summary)}"
         f'<h2>Findings</h2><table class="sortable" id="findings"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(rows)}</tbody></table>"
         f"{_logs_html(summary)}"
         f'<h2>Intersections</h2><p class="legend">{legend} dashed = map, solid = observed</p>{"".join(drawings)}'
         f"<h2>Snapshots</h2>{''.join(snaps) or '<p>none</p>'}"
         f"<script>{_JS}</script></body></html>\n"
+    )
+
+
+def _since_html(summary: dict[str, Any]) -> str:
+    """The "since last night" section: new, regressed and resolved changes first, then how many persist."""
+    hist = summary.get("history") or {}
+    since = hist.get("since_last_night") or {}
+    if not hist:
+        return ""
+    prev = hist.get("previous_report")
+    parts = []
+    for status in ("new", "regressed", "resolved"):
+        keys = since.get(status) or []
+        items = "".join(f"<li>{_e(k)}</li>" for k in keys)
+        parts.append(f'<div id="since-{status}"><b>{status}</b> {len(keys)}<ul>{items}</ul></div>')
+    return (
+        f'<h2>Since last night</h2><p id="since">night {_e(hist.get("night", ""))}; compared with '
+        f"{_e(prev) if prev else 'no earlier report'}; persisting {_e(since.get('persisting', 0))}</p>"
+        + "".join(parts)
     )

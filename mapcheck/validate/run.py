@@ -21,6 +21,7 @@ from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
+from mapcheck.report.history import night_of, previous_report, track
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
 from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.inputs import LogInput
@@ -200,7 +201,7 @@ def _decide_and_report(
         model=_model_doc(predictor.checkpoint.path.name, model_sha, rates),
         config_hash=cfg.digest(),
         snapshots=_decisive_snapshots(findings, kept),
-        extra=None,
+        extra={"history": track(findings, previous_report(out), night_of(f.stamp_ns for r in kept for f in r.frames))},
     )
 
     def more(tmp: Path) -> None:  # into the staging folder, before it is swapped in

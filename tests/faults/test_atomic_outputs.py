@@ -110,12 +110,14 @@ def test_reports_and_cache_entries_respect_the_umask(inputs: dict[str, Any], tmp
 
 def test_summary_is_the_same_from_the_cache(inputs: dict[str, Any], tmp_path: Path) -> None:
     cache = tmp_path / "cache"
-    assert main(_args(inputs, tmp_path / "a", cache)) == 0
-    assert main(_args(inputs, tmp_path / "b", cache)) == 0
-    assert (tmp_path / "a" / "summary.json").read_bytes() == (tmp_path / "b" / "summary.json").read_bytes()
+    # separate reports folders: a report's history compares with the previous report of its own folder
+    a, b = tmp_path / "night_a" / "r", tmp_path / "night_b" / "r"
+    assert main(_args(inputs, a, cache)) == 0
+    assert main(_args(inputs, b, cache)) == 0
+    assert (a / "summary.json").read_bytes() == (b / "summary.json").read_bytes()
     # whether a log came from the cache is a fact of the run: timing.json says it
-    first = json.loads((tmp_path / "a" / "timing.json").read_text())["logs"]
-    again = json.loads((tmp_path / "b" / "timing.json").read_text())["logs"]
+    first = json.loads((a / "timing.json").read_text())["logs"]
+    again = json.loads((b / "timing.json").read_text())["logs"]
     assert [e["cached"] for e in first] == [False, False] and [e["cached"] for e in again] == [True, True]
     assert [e["name"] for e in first] == [p.name for p in inputs["logs"]]
 

@@ -1,0 +1,106 @@
+"""Findings across nights: each change's status against the previous report in the same reports folder.
+
+A night is the UTC date of the latest log time among the night's frames. A change (moved, missing, new) is
+``new`` the first night it is reported, ``persisting`` while it stays, ``resolved`` once the line reads as
+confirmed or unobserved again (the map was fixed or the change reverted), and ``regressed`` when a resolved change
+comes back. Map lines are matched by stop-line id; new lines by their centre, within ``NEW_MATCH_M`` of one
+reported before. The record of every change ever reported is carried from report to report (summary.json
+``history``), with ``first_seen``, ``last_seen`` and ``nights_seen``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from mapcheck.changes.findings import Finding
+
+CHANGES = ("moved", "missing", "new")
+NEW_MATCH_M = 3.0
+
+
+def night_of(stamps_ns: Iterable[int]) -> str:
+    """The UTC date (YYYY-MM-DD) of the latest stamp; "" when there is none."""
+    latest = max(stamps_ns, default=None)
+    if latest is None:
+        return ""
+    return dt.datetime.fromtimestamp(latest / 1e9, dt.UTC).strftime("%Y-%m-%d")
+
+
+def previous_report(out_dir: Path) -> dict[str, Any] | None:
+    """The summary.json of the report before ``out_dir`` in its folder (by name), or None."""
+    parent = out_dir.parent
+    if not parent.is_dir():
+        return None
+    names = sorted(p.name for p in parent.iterdir() if p.is_dir() and p.name != out_dir.name
+                   and not p.name.startswith(".") and (p / "summary.json").is_file())
+    before = [n for n in names if n < out_dir.name] or []
+    if not before:
+        return None
+    try:
+        doc = json.loads((parent / before[-1] / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return {**doc, "_name": before[-1]} if isinstance(doc, dict) else None
+
+
+def _centre(f: Finding) -> tuple[float, float]:
+    xy = f.observed_xy_m if f.observed_xy_m is not None else f.map_xy_m
+    if xy is None:
+        return (math.nan, math.nan)
+    c = xy.mean(axis=0)
+    return (round(float(c[0]), 2), round(float(c[1]), 2))
+
+
+def _key(f: Finding, old_new: Sequence[dict[str, Any]]) -> str:
+    if f.stop_line_id is not None:
+        return f"line:{f.stop_line_id}"
+    cx, cy = _centre(f)
+    for rec in old_new:
+        ox, oy = rec["centre_m"]
+        if math.hypot(cx - ox, cy - oy) <= NEW_MATCH_M:
+            return str(rec["key"])
+    return f"new:{cx:.1f},{cy:.1f}"
+
+
+def track(findings: Sequence[Finding], previous: dict[str, Any] | None, night: str) -> dict[str, Any]:
+    """summary.json ``history``: every change's record and what changed since the previous report."""
+    prev_hist = (previous or {}).get("history") or {}
+    old = {str(r["key"]): r for r in prev_hist.get("findings", []) if isinstance(r, dict) and "key" in r}
+    old_new = [r for r in old.values() if str(r["key"]).startswith("new:") and "centre_m" in r]
+    records: dict[str, dict[str, Any]] = {}
+    for f in findings:
+        key = _key(f, old_new)
+        rec = old.get(key)
+        if f.finding in CHANGES:
+            counted = rec is not None and rec.get("last_seen") == night  # a second run of the same night
+            status = "new" if rec is None else ("regressed" if rec["status"] == "resolved" else "persisting")
+            if counted and rec is not None and rec["status"] in ("new", "regressed"):
+                status = rec["status"]
+            records[key] = {
+                "key": key, "stop_line_id": f.stop_line_id, "intersection_id": f.intersection_id,
+                "finding": f.finding, "status": status, "centre_m": list(_centre(f)),
+                "first_seen": night if rec is None or status == "regressed" else rec["first_seen"],
+                "last_seen": night,
+                "nights_seen": (0 if rec is None or status == "regressed" else int(rec["nights_seen"]))
+                + (0 if counted else 1),
+            }
+        elif rec is not None and rec["status"] != "resolved":
+            records[key] = {**rec, "status": "resolved", "finding": f.finding, "resolved_on": night}
+    for key, rec in old.items():  # changes of lines no longer in the map: resolved by the map's fix
+        if key not in records:
+            records[key] = rec if rec["status"] == "resolved" else {**rec, "status": "resolved", "resolved_on": night}
+    ordered = [records[k] for k in sorted(records)]
+    since: dict[str, Any] = {s: [r["key"] for r in ordered if r["status"] == s] for s in ("new", "regressed")}
+    since["resolved"] = [r["key"] for r in ordered
+                         if r["status"] == "resolved" and old.get(r["key"], {}).get("status") != "resolved"]
+    return {
+        "night": night,
+        "previous_report": (previous or {}).get("_name"),
+        "since_last_night": {**since, "persisting": sum(r["status"] == "persisting" for r in ordered)},
+        "findings": ordered,
+    }
