@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from mapcheck.changes.findings import Finding
+from mapcheck.geo import MapFrame
 
 COLORS = {"confirmed": "#2e7d32", "moved": "#ef6c00", "missing": "#c62828", "new": "#1565c0", "unobserved": "#9e9e9e"}
 
@@ -132,10 +133,21 @@ def _logs_html(summary: dict[str, Any]) -> str:
     )
 
 
+_COLUMNS = ("finding", "stop line", "intersection", "offset m", "angle deg", "observations", "detections",
+            "confidence", "logs", "snapshot", "edit")
+
+
 def render_html(
-    summary: dict[str, Any], findings: Sequence[Finding], snapshots: dict[str, bytes], title: str = "mapcheck report"
+    summary: dict[str, Any],
+    findings: Sequence[Finding],
+    snapshots: dict[str, bytes],
+    title: str = "mapcheck report",
+    frame: MapFrame | None = None,
 ) -> str:
-    """The whole page. ``snapshots`` maps a finding key (``"<stop_line_id>"`` or ``"new-<k>"``) to PNG bytes."""
+    """The whole page. ``snapshots`` maps a finding key (``"<stop_line_id>"`` or ``"new-<k>"``) to PNG bytes.
+
+    With the map's ``frame``, every finding links to JOSM's remote control (``load_and_zoom`` on its place).
+    """
     counts = summary["counts"]
     rows = []
     for k, f in enumerate(findings):
@@ -151,6 +163,7 @@ def render_html(
             f'<td data-v="{f.confidence:.4f}">{f.confidence:.2f}</td>'
             f"<td>{_e(', '.join(f.logs))}</td>"
             f"<td>{'<a href=#snap-' + _e(key) + '>frame</a>' if key in snapshots else ''}</td>"
+            f"<td>{_josm_link(f, frame)}</td>"
             "</tr>"
         )
     by_int: dict[str, list[Finding]] = {}
@@ -175,21 +188,7 @@ def render_html(
     inputs = summary.get("inputs", {})
     logs = inputs.get("logs", [])
     n_skipped = len(summary.get("skipped_logs", []))
-    head = "".join(
-        f"<th>{h}</th>"
-        for h in (
-            "finding",
-            "stop line",
-            "intersection",
-            "offset m",
-            "angle deg",
-            "observations",
-            "detections",
-            "confidence",
-            "logs",
-            "snapshot",
-        )
-    )
+    head = "".join(f"<th>{h}</th>" for h in _COLUMNS)
     meta = json.dumps({"counts": counts}, sort_keys=True)
     return (
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
@@ -228,3 +227,20 @@ def _since_html(summary: dict[str, Any]) -> str:
         f"{_e(prev) if prev else 'no earlier report'}; persisting {_e(since.get('persisting', 0))}</p>"
         + "".join(parts)
     )
+
+
+JOSM_REMOTE = "http://127.0.0.1:8111/load_and_zoom"  # JOSM's remote control (Preferences > Remote Control)
+JOSM_MARGIN_M = 15.0
+
+
+def _josm_link(f: Finding, frame: MapFrame | None) -> str:
+    """An "open in JOSM" link that zooms JOSM to the finding (its map and observed lines, 15 m around)."""
+    parts = [xy for xy in (f.map_xy_m, f.observed_xy_m) if xy is not None]
+    if frame is None or not frame.georeferenced or not parts:
+        return ""
+    xy = np.concatenate(parts)
+    lo, hi = xy.min(axis=0) - JOSM_MARGIN_M, xy.max(axis=0) + JOSM_MARGIN_M
+    ll = frame.to_wgs84(np.array([lo, hi]))
+    q = (f"left={ll[:, 0].min():.7f}&right={ll[:, 0].max():.7f}&top={ll[:, 1].max():.7f}"
+         f"&bottom={ll[:, 1].min():.7f}")
+    return f'<a class="josm" href="{_e(JOSM_REMOTE + "?" + q)}" target="josm">open in JOSM</a>'

@@ -12,6 +12,7 @@ from mapcheck.changes.findings import Finding
 from mapcheck.geo import MapFrame
 from mapcheck.io import atomic_dir
 from mapcheck.report.geojson import changes_feature_collection, intersection_feature_collections
+from mapcheck.report.gpkg import GpkgExtras, write_gpkg
 from mapcheck.report.html import render_html
 from mapcheck.report.summary import summary_document
 
@@ -26,6 +27,7 @@ class ReportInputs:
     stages_s: dict[str, float] | None = None
     snapshots: dict[str, bytes] = field(default_factory=dict)
     extra: dict[str, Any] | None = None
+    gpkg: GpkgExtras | None = None  # with it, report.gpkg is written too (detections, ego tracks)
 
 
 def _safe_name(iid: str) -> str:
@@ -56,7 +58,9 @@ def write_report(
         inter.mkdir()
         for iid, fc in intersection_feature_collections(findings, frame).items():
             (inter / f"{_safe_name(iid)}.geojson").write_text(_dump(fc), encoding="utf-8")
-        (tmp / "report.html").write_text(render_html(summary, findings, info.snapshots), encoding="utf-8")
+        (tmp / "report.html").write_text(render_html(summary, findings, info.snapshots, frame=frame), encoding="utf-8")
+        if info.gpkg is not None:
+            write_gpkg(tmp / "report.gpkg", findings, frame, info.gpkg)
         if more is not None:
             more(tmp)
     return summary

@@ -21,6 +21,7 @@ from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
+from mapcheck.report.gpkg import GpkgExtras
 from mapcheck.report.history import night_of, previous_report, track
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
 from mapcheck.validate.evidence import StoreSink
@@ -202,6 +203,10 @@ def _decide_and_report(
         config_hash=cfg.digest(),
         snapshots=_decisive_snapshots(findings, kept),
         extra={"history": track(findings, previous_report(out), night_of(f.stamp_ns for r in kept for f in r.frames))},
+        gpkg=GpkgExtras(
+            [(r.log, f.stamp_ns, d.as_array()) for r in kept for f in r.frames for d in f.detections],
+            {r.log: r.ego_trace[:, 1:3] for r in kept},
+        ),
     )
 
     def more(tmp: Path) -> None:  # into the staging folder, before it is swapped in

@@ -96,7 +96,9 @@ def test_html_escapes_values_from_logs(findings_and_map, tmp_path: Path) -> None
     write_report(out, findings, hdmap.frame, _info())
     page = (out / "report.html").read_text()
     assert "<b>evil</b>" not in page and "&lt;b&gt;evil&lt;/b&gt;" in page
-    assert "http://" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "")  # self-contained
+    # self-contained: nothing is fetched (the only links are to the reviewer's own JOSM, on 127.0.0.1)
+    assert "http://" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "").replace(
+        "http://127.0.0.1:8111/load_and_zoom", "")
 
 
 def test_interrupted_write_keeps_previous_report(findings_and_map, tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
