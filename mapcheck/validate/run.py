@@ -21,6 +21,7 @@ from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
+from mapcheck.report.coverage import coverage_collection
 from mapcheck.report.gpkg import GpkgExtras
 from mapcheck.report.history import night_of, previous_report, track
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
@@ -209,8 +210,12 @@ def _decide_and_report(
         ),
     )
 
+    coverage = coverage_collection(findings, hd, hd.frame, rates, decision_params(cfg),
+                                   float(cfg.get("validate", "inference_hz")))
+
     def more(tmp: Path) -> None:  # into the staging folder, before it is swapped in
         write_text_atomic(tmp / "timing.json", json.dumps(_timing(logs, ordered, t_decide, t_start), indent=1) + "\n")
+        write_text_atomic(tmp / "coverage.geojson", json.dumps(coverage, indent=1) + "\n")
         if fixed_map:
             _write_fixed_map(map_path, findings, tmp / "fixed_map.osm", hd)
 
