@@ -68,6 +68,12 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"map": b.write(d / "map.osm"), "logs": logs, "small": write_log(d / "small.mcap", n=20)}
 
 
+def _default_sigint() -> None:
+    """The run gets SIGINT as at a terminal, even when the tests themselves were started with it ignored
+    (a background job of a non-interactive shell inherits SIGINT ignored, and mapcheck keeps ignored signals so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class _Run:
     def __init__(self, inputs: dict[str, Any], tmp: Path, workers: int = 2) -> None:
         self.workers = workers
@@ -82,6 +88,7 @@ class _Run:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            preexec_fn=_default_sigint,
         )
         self.seen: set[int] = set()
 
