@@ -27,8 +27,12 @@ class LogInput:
         return f"{self.paths[0].name}{extra}"
 
     def sha256(self) -> str:
-        """Hash over all parts."""
-        return hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
+        """Hash over all parts, read once per LogInput (the store key and the result both need it)."""
+        memo = self.__dict__.get("_sha256")
+        if memo is None:
+            memo = hashlib.sha256("".join(file_sha256(p) for p in self.paths).encode()).hexdigest()
+            object.__setattr__(self, "_sha256", memo)  # frozen: a memo, not a field (eq and hash ignore it)
+        return str(memo)
 
 
 def _split_spec(spec: str) -> list[str]:
