@@ -21,32 +21,20 @@ from typing import Any
 from mapcheck.config import Config
 from mapcheck.errors import MapcheckError, RunError
 
-_PREDICTORS: dict[tuple[str, int], Any] = {}
-
-
-def _predictor(model_path: str, threads: int) -> Any:  # noqa: ANN401 - a model.infer.Predictor, loaded lazily
-    """The worker's predictor for ``model_path``, loaded on first use and kept for the worker's life."""
-    key = (model_path, threads)
-    if key not in _PREDICTORS:
-        from mapcheck.model.infer import Predictor
-        from mapcheck.validate.pool import INFER_BATCH
-
-        _PREDICTORS[key] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
-    return _PREDICTORS[key]
-
 
 def log_task(paths: Sequence[str], config_values: dict[str, Any], model_path: str, threads: int, store_url: str,
              key: str) -> dict[str, Any]:
     """One log on a worker: replay, detect, store the evidence; returns the key and the frame count."""
     from mapcheck.validate.inputs import LogInput
+    from mapcheck.validate.pool import worker_config, worker_predictor
     from mapcheck.validate.process import process_log
     from mapcheck.validate.resultdoc import result_doc
     from mapcheck.validate.store import EvidenceStore
 
-    values = {**config_values, "logs": {**config_values["logs"], "prefetch": False}}  # workers fill the cores
     with tempfile.TemporaryDirectory(prefix="mapcheck-task-") as tmp:
         log = LogInput(tuple(Path(p) for p in paths))
-        res = process_log(log, _predictor(model_path, threads), Config(values), Path(tmp) / "snaps")
+        res = process_log(log, worker_predictor(model_path, threads), worker_config(config_values),
+                          Path(tmp) / "snaps")
         snaps = {stamp: png.read_bytes() for stamp, png in res.snapshots.items()}
         EvidenceStore(store_url).write(key, result_doc(res), snaps)
     return {"key": key, "frames": len(res.frames)}

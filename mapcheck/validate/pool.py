@@ -43,7 +43,7 @@ class ResultSink(Protocol):
         ...
 
 
-_WORKER: dict[str, Any] = {}
+_WORKER: dict[tuple[str, int], StopLinePredictor] = {}  # (checkpoint path, threads) -> predictor
 INFER_BATCH = 4  # fastest per frame on the 2-core CPU (measured: 1 -> 29.8 ms, 4 -> 22.0 ms, 8 -> 29.6 ms)
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 PARENT_POLL_S = 0.5
@@ -71,15 +71,30 @@ def _init_worker(model_path: str, threads: int, parent_pid: int) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the workers itself, and they die with it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent(parent_pid)
-    from mapcheck.model.infer import Predictor
-
-    _WORKER["predictor"] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
+    worker_predictor(model_path, threads)
 
 
-def _work(log: LogInput, config_values: dict[str, Any], snapshot_dir: Path) -> LogResult:
-    # The workers already fill the cores: no replay process of their own (same results, logs.prefetch).
-    values = {**config_values, "logs": {**config_values["logs"], "prefetch": False}}
-    return process_log(log, _WORKER["predictor"], Config(values), snapshot_dir)
+def worker_predictor(model_path: str, threads: int) -> StopLinePredictor:
+    """A worker process's predictor for ``model_path``: loaded on first use, kept for the worker's life."""
+    key = (model_path, threads)
+    if key not in _WORKER:
+        from mapcheck.model.infer import Predictor
+
+        _WORKER[key] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
+    return _WORKER[key]
+
+
+def worker_config(config_values: dict[str, Any]) -> Config:
+    """The run's config in a worker, without a replay process of its own.
+
+    The workers already fill the cores; the frames are the same either way (logs.prefetch).
+    """
+    return Config({**config_values, "logs": {**config_values["logs"], "prefetch": False}})
+
+
+def _work(log: LogInput, config_values: dict[str, Any], snapshot_dir: Path, model_path: str,
+          threads: int) -> LogResult:
+    return process_log(log, worker_predictor(model_path, threads), worker_config(config_values), snapshot_dir)
 
 
 
@@ -119,7 +134,7 @@ def process_logs(
             values = {k: dict(v) for k, v in cfg.values.items()}
             with _sigint_ignored():  # the workers start (on submit) ignoring Ctrl-C, which is the parent's
                 for lg in todo:
-                    futs[lg] = pool.submit(_work, lg, values, sink.staging(keys[lg]))
+                    futs[lg] = pool.submit(_work, lg, values, sink.staging(keys[lg]), str(model_path), per)
             for lg in todo:
                 results[lg] = sink.save(keys[lg], futs[lg].result())
                 if progress:
