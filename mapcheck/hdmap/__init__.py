@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from mapcheck.config import Config
 from mapcheck.errors import InputNotFoundError, MapError
 from mapcheck.hdmap.geojson import load_geojson, stop_lines_feature_collection, write_geojson
-from mapcheck.hdmap.intersections import DEFAULT_MERGE_M, group_intersections
 from mapcheck.hdmap.lanelet2 import load_lanelet2
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Intersection, Lanelet, MapProblem, StopLine
 
@@ -57,17 +55,14 @@ def load_map(
     org = cfg.get("map", "origin") if origin is None else origin
     crs = (cfg.get("map", "local_crs") or None) if local_crs is None else local_crs
     tol = bool(cfg.get("map", "tolerant")) if tolerant is None else tolerant
+    merge_m = float(cfg.get("map", "intersection_merge_m"))
     kind = _sniff(p)
     if kind == "geojson" or (kind == "unknown" and p.suffix.lower() in (".geojson", ".json")):
-        hdmap = load_geojson(p, org)
+        hdmap = load_geojson(p, org, merge_m)
     elif kind == "osm":
-        hdmap = load_lanelet2(p, org, crs, bool(cfg.get("map", "implicit_from_lanelet_end")))
+        hdmap = load_lanelet2(p, org, crs, bool(cfg.get("map", "implicit_from_lanelet_end")), merge_m)
     else:
         raise MapError("not a map: neither OSM XML nor GeoJSON", where=str(p), hint="pass a Lanelet2 .osm or .geojson")
-    merge_m = float(cfg.get("map", "intersection_merge_m"))
-    if merge_m != DEFAULT_MERGE_M:  # the readers group at the default distance
-        intersections, stop_lines = group_intersections(hdmap.stop_lines, hdmap.lanelets, merge_m)
-        hdmap = dataclasses.replace(hdmap, intersections=intersections, stop_lines=stop_lines)
     errors = [pr for pr in hdmap.problems if pr.severity == "error"]
     if errors and not tol:
         raise MapError(

@@ -13,7 +13,7 @@ import numpy as np
 from mapcheck.errors import GeoError, InputNotFoundError, MapError
 from mapcheck.geo import MapFrame
 from mapcheck.hdmap.frames import lon_centre, parse_origin
-from mapcheck.hdmap.intersections import group_intersections
+from mapcheck.hdmap.intersections import DEFAULT_MERGE_M, group_intersections
 from mapcheck.hdmap.model import HDMap, MapProblem, StopLine
 from mapcheck.io import write_text_atomic
 
@@ -78,7 +78,7 @@ def _nesting_error(text: str, path: Path) -> MapError:
     )
 
 
-def load_geojson(path: str | Path, origin: str = "") -> HDMap:
+def load_geojson(path: str | Path, origin: str = "", merge_m: float = DEFAULT_MERGE_M) -> HDMap:
     """Read stop lines from a GeoJSON FeatureCollection; the map frame is a transverse Mercator."""
     p = Path(path)
     if not p.is_file():
@@ -137,7 +137,7 @@ def load_geojson(path: str | Path, origin: str = "") -> HDMap:
             problems.append(MapProblem("stop_line.zero_length", "error", "feature", sid, "stop line has no length"))
             continue
         stop_lines[sid] = StopLine(sid, xy, tags)
-    intersections, stop_lines = group_intersections(stop_lines, {})
+    intersections, stop_lines = group_intersections(stop_lines, {}, merge_m)
     return HDMap(
         str(p),
         frame,

@@ -11,7 +11,7 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from mapcheck.hdmap.frames import choose_frame, node_coordinates
-from mapcheck.hdmap.intersections import group_intersections
+from mapcheck.hdmap.intersections import DEFAULT_MERGE_M, group_intersections
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Lanelet, MapProblem, RegulatoryElement, StopLine
 from mapcheck.hdmap.osm import OsmData, parse_osm
 from mapcheck.typing import FloatArray
@@ -179,7 +179,11 @@ def _stopped_lanelets(
 
 # long: one pass over the parsed OSM document that builds the map's objects in dependency order
 def load_lanelet2(
-    path: str | Path, origin: str = "", local_crs: str | None = None, implicit_from_lanelet_end: bool = True
+    path: str | Path,
+    origin: str = "",
+    local_crs: str | None = None,
+    implicit_from_lanelet_end: bool = True,
+    merge_m: float = DEFAULT_MERGE_M,
 ) -> HDMap:
     """Read a Lanelet2 OSM map; problems are collected on the map (the caller decides strictness)."""
     p = Path(path)
@@ -258,7 +262,7 @@ def load_lanelet2(
         for w in osm.ways.values()
         if w.id in xy_of and w.tags.get("type") not in (None, "stop_line")
     }
-    intersections, stop_lines = group_intersections(stop_lines, lanelets)
+    intersections, stop_lines = group_intersections(stop_lines, lanelets, merge_m)
     return HDMap(
         source=str(p),
         frame=frame,
