@@ -257,19 +257,21 @@ class Config:
 
     def digest(self) -> str:
         """A stable hash of the values that can change outputs (for caches and reports)."""
-        values = {s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT} for s, kv in self.values.items()}
-        blob = json.dumps(values, sort_keys=True, default=str).encode()
-        return hashlib.sha256(blob).hexdigest()[:16]
+        return self._hash(frozenset())
 
     def evidence_digest(self) -> str:
         """The hash of the values one log's evidence depends on (part of the evidence store's key).
 
         ``digest`` without the keys only the decisions read: [map], [associate] and ``DECISION_ONLY``.
         """
+        return self._hash(DECISION_ONLY, frozenset({"map", "associate"}))
+
+    def _hash(self, skip: frozenset[tuple[str, str]], skip_sections: frozenset[str] = frozenset()) -> str:
+        """sha256 of the values, without NO_OUTPUT_EFFECT, ``skip`` keys and ``skip_sections``."""
         values = {
-            s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT and (s, k) not in DECISION_ONLY}
+            s: {k: v for k, v in kv.items() if (s, k) not in NO_OUTPUT_EFFECT and (s, k) not in skip}
             for s, kv in self.values.items()
-            if s not in ("map", "associate")
+            if s not in skip_sections
         }
         blob = json.dumps(values, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
