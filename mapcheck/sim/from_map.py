@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from shapely.geometry import LineString, Polygon
+from shapely.geometry import LineString, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
@@ -17,6 +17,7 @@ from mapcheck.config import Config
 from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_bytes_atomic, write_text_atomic
 from mapcheck.sim.osm_writer import projector_yaml, stop_lines_geojson
+from mapcheck.sim.real_paint import PAINT_RULES, country_of, paint_groups, street_visibilities, unpainted_ways
 from mapcheck.sim.scenery import (
     SIDEWALK_Z_M,
     place_buildings,
@@ -26,7 +27,7 @@ from mapcheck.sim.scenery import (
     polygons_of,
 )
 from mapcheck.sim.stale_added import oriented_bounds
-from mapcheck.sim.synth import DASH_M, LANE_MARK_W_M, stop_visibilities
+from mapcheck.sim.synth import DASH_M, LANE_MARK_W_M
 from mapcheck.sim.world import CrosswalkPath, PaintMark, StopLineTruth, Surface, TrafficDemand, World, world_json_text
 from mapcheck.typing import FloatArray
 
@@ -48,10 +49,11 @@ def _rings(geom: BaseGeometry) -> list[list[FloatArray]]:
 
 def _paint_from_ways(hd: HDMap, crosswalk_bounds: set[int], rng: np.random.Generator) -> list[PaintMark]:
     out = []
+    blank = unpainted_ways(hd)
     for wid in sorted(hd.extra_ways):
         tags, xy = hd.extra_ways[wid]
         kind, sub = tags.get("type", ""), tags.get("subtype", "")
-        if len(xy) < 2:
+        if len(xy) < 2 or wid in blank:
             continue
         vis = float(rng.uniform(0.15, 0.45)) if rng.random() < 0.1 else float(rng.uniform(0.55, 1.0))
         if kind in ("line_thin", "line_thick"):
@@ -63,9 +65,7 @@ def _paint_from_ways(hd: HDMap, crosswalk_bounds: set[int], rng: np.random.Gener
             else:
                 out.append(PaintMark("solid", xy, width, vis, None, wid))
         elif kind == "pedestrian_marking":
-            if wid in crosswalk_bounds:  # dashed border of a crossing
-                out.append(PaintMark("dashed", xy, 0.25, vis, (0.5, 0.5), wid))
-            else:  # a stripe of a crossing (Autoware style)
+            if wid not in crosswalk_bounds:  # a stripe of a crossing (Autoware style); bounds: the zebra below
                 out.append(PaintMark("solid", xy, 0.45, vis, None, wid))
         elif kind == "bike_marking":
             out.append(PaintMark("dashed", xy, LANE_MARK_W_M, vis, (1.0, 1.0), wid))
@@ -84,6 +84,7 @@ def build_world_from_map(hd: HDMap, seed: int) -> World:
     x0, y0, x1, y1 = hd.bounds_m
     bounds = (x0 - MARGIN_M, y0 - MARGIN_M, x1 + MARGIN_M, y1 + MARGIN_M)
     sidewalk_m = float(rng.uniform(2.0, 3.0))
+    rule = PAINT_RULES[country_of(hd.frame.origin_lat, hd.frame.origin_lon)]
     surfaces = []
     if not road.is_empty:
         surfaces.append(Surface("concrete", SIDEWALK_Z_M, _rings(road.buffer(sidewalk_m, quad_segs=4))))
@@ -97,28 +98,35 @@ def build_world_from_map(hd: HDMap, seed: int) -> World:
     for i in cross_ids:
         crosswalk_bounds |= {hd.lanelets[i].left_id, hd.lanelets[i].right_id}
     paint = _paint_from_ways(hd, crosswalk_bounds, rng)
+    stripe_mids = [
+        xy.mean(axis=0)
+        for w, (tags, xy) in hd.extra_ways.items()
+        if tags.get("type") == "pedestrian_marking" and w not in crosswalk_bounds and len(xy)
+    ]
     paths = []
     for i in cross_ids:
         lt = hd.lanelets[i]
         left, right = oriented_bounds(lt)
         c = lt.centerline_m
         width = max(float(LineString(left).hausdorff_distance(LineString(right))), 1.5)
-        zebra = any(
-            hd.extra_ways.get(b, ({}, None))[0].get("type") == "zebra_marking" for b in (lt.left_id, lt.right_id)
-        )
-        if zebra:
-            paint.append(PaintMark("zebra", c, width, float(rng.uniform(0.4, 1.0)), (0.5, 0.5), i))
+        # a crossing drawn stripe by stripe (Autoware) is painted from its ways; any other gets a zebra
+        if not any(_lanelet_poly(hd, i).buffer(0.5).contains(Point(*m)) for m in stripe_mids):
+            paint.append(PaintMark("zebra", c, width, float(rng.uniform(0.5, 1.0)), rule.zebra_m, i))
         d = (c[-1] - c[0]) / max(float(np.linalg.norm(c[-1] - c[0])), 1e-9)
         paths.append(CrosswalkPath(i, np.array([c[0] - 2.0 * d, c[-1] + 2.0 * d]), 0))
     sls = hd.stop_line_list()
-    vis = stop_visibilities(len(sls), rng, 0.25)
+    groups, twins = paint_groups([(s.id, s.xy_m) for s in sls])
+    group_vis = street_visibilities(len(groups), rng)
+    group_w = rng.uniform(*rule.stop_width_m, size=len(groups))
+    look = {sid: (float(v), float(w)) for g, v, w in zip(groups, group_vis, group_w, strict=True) for sid in g}
     inter_of = {
         sid: k + 1 for k, key in enumerate(sorted(hd.intersections)) for sid in hd.intersections[key].stop_line_ids
     }
     truth = []
-    for s, v in zip(sls, vis, strict=True):
-        width = float(rng.uniform(0.3, 0.5))
-        paint.append(PaintMark("stop_line", s.xy_m, width, float(v), None, s.id))
+    for s in sls:
+        v, width = look[s.id]
+        if s.id not in twins:  # of a stacked pair, the street has one paint
+            paint.append(PaintMark("stop_line", s.xy_m, width, v, None, s.id))
         subtypes = {hd.regulatory_elements[r].subtype for r in s.regulatory_element_ids if r in hd.regulatory_elements}
         control = "traffic_light" if "traffic_light" in subtypes else ("traffic_sign" if subtypes else "unknown")
         truth.append(StopLineTruth(s.id, s.xy_m, float(v), width, inter_of.get(s.id, 0), tuple(s.lanelet_ids), control))

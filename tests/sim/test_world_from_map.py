@@ -31,13 +31,13 @@ def test_from_map_reproduces_paint_and_stop_lines(tmp_path: Path, capsys: pytest
     for s in world.stop_lines_truth:
         assert np.abs(by_id[s.id].xy_m - s.xy_m).max() < 1e-3
         assert s.control == by_id[s.id].control
-    faint = sum(s.visibility < 0.3 for s in world.stop_lines_truth)
-    assert faint == round(0.25 * len(world.stop_lines_truth))
+    faint = sum(s.visibility < 0.3 for s in world.stop_lines_truth)  # real streets' wear, not the towns' rule
+    assert faint <= 0.15 * len(world.stop_lines_truth) + 1
     kinds = {p.kind for p in world.paint}
     assert {"solid", "dashed", "stop_line", "zebra"} <= kinds
-    # the same lane markings are painted (ways of type line_thin)
+    # the town's lane markings are painted (ways of type line_thin); bounds inside junctions stay blank
     src_marks = {p.map_id for p in truth_world.paint if p.kind in ("solid", "dashed")}
-    assert src_marks == {p.map_id for p in world.paint if p.kind in ("solid", "dashed")}
+    assert src_marks >= {p.map_id for p in world.paint if p.kind in ("solid", "dashed")} != set()
     sc = rasterize(world, resolution_m=0.25)
     s0 = world.stop_lines_truth[0]
     r, c, inside = sc.cell_of(s0.xy_m.mean(axis=0, keepdims=True))

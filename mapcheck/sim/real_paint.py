@@ -1,0 +1,158 @@
+"""How the streets of a real map are painted: conventions by country, wear, one paint for stacked map lines.
+
+Worlds around real maps (``from_map.py``) must look like the place, not like a generated town:
+- stop-line width and zebra stripes follow the country's road-marking rules (``PAINT_RULES``);
+- stop-line wear follows real streets (most lines fresh or worn, a few faded: ``street_visibilities``), not the
+  towns' rule that makes a quarter nearly invisible;
+- where a map draws one painted line as several map lines (per-lane lines touching end to end, or stacked
+  near-duplicates 0.7-1.5 m apart), the street has one paint: touching lines share wear and width, and of a
+  stacked pair only one is painted (``paint_groups``);
+- lane boundaries inside junctions are not painted (``junction_lanelets``): maps tag them ``line_thin`` solid,
+  streets leave them blank.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import LineString
+from shapely.strtree import STRtree
+
+from mapcheck.hdmap import HDMap
+from mapcheck.typing import FloatArray
+
+TOUCH_M = 0.6  # end points this close: one line continued
+STACK_M = 1.6  # parallel lines this close (perpendicular offset) that overlap: one painted line
+PARALLEL_DEG = 12.0
+
+
+@dataclass(frozen=True)
+class PaintRule:
+    """A country's stop-line width range and zebra stripe (on, off) lengths, metres."""
+
+    stop_width_m: tuple[float, float]
+    zebra_m: tuple[float, float]
+
+
+PAINT_RULES: dict[str, PaintRule] = {
+    "JP": PaintRule((0.40, 0.45), (0.45, 0.45)),  # Japan: stop line 0.3-0.45 m, crossing stripes 0.45 m
+    "EU": PaintRule((0.45, 0.55), (0.50, 0.50)),  # Germany / Estonia: Haltlinie 0.5 m, zebra 0.5 m
+    "NA": PaintRule((0.30, 0.60), (0.60, 0.60)),  # Canada / US: 12-24 in stop bars, continental crossings
+    "generic": PaintRule((0.30, 0.50), (0.50, 0.50)),
+}
+
+
+def country_of(lat: float | None, lon: float | None) -> str:
+    """The marking convention of a place: JP, NA, EU or generic (no usable origin)."""
+    if lat is None or lon is None or (abs(lat) < 1e-6 and abs(lon) < 1e-6):
+        return "generic"
+    if 24.0 <= lat <= 46.0 and 122.0 <= lon <= 154.0:
+        return "JP"
+    if 15.0 <= lat <= 72.0 and -170.0 <= lon <= -50.0:
+        return "NA"
+    if 34.0 <= lat <= 72.0 and -25.0 <= lon <= 45.0:
+        return "EU"
+    return "generic"
+
+
+def street_visibilities(n: int, rng: np.random.Generator) -> FloatArray:
+    """Paint visibility per painted line as on real streets: 80 % fresh, 15 % worn, 5 % faded."""
+    u = rng.random(n)
+    fresh, worn, faded = rng.uniform(0.7, 1.0, n), rng.uniform(0.4, 0.7, n), rng.uniform(0.15, 0.4, n)
+    return np.asarray(np.where(u < 0.80, fresh, np.where(u < 0.95, worn, faded)), dtype=np.float64)
+
+
+def _direction(xy: FloatArray) -> FloatArray:
+    d = xy[-1] - xy[0]
+    return np.asarray(d / max(float(np.hypot(*d)), 1e-9), dtype=np.float64)
+
+
+def _parallel(a: FloatArray, b: FloatArray) -> bool:
+    return abs(float(np.dot(_direction(a), _direction(b)))) >= math.cos(math.radians(PARALLEL_DEG))
+
+
+def touching(a: FloatArray, b: FloatArray) -> bool:
+    """Collinear lines continued end to end (per-lane lines of one painted line)."""
+    ends = np.linalg.norm(a[[0, -1], None, :] - b[None, [0, -1], :], axis=2)
+    return bool(ends.min() <= TOUCH_M) and _parallel(a, b)
+
+
+def stacked(a: FloatArray, b: FloatArray) -> bool:
+    """Parallel near-duplicates: within ``STACK_M`` across and overlapping along half the shorter one."""
+    if not _parallel(a, b):
+        return False
+    d = _direction(a)
+    n = np.array([-d[1], d[0]])
+    if abs(float(np.dot(0.5 * (b[0] + b[-1]) - 0.5 * (a[0] + a[-1]), n))) > STACK_M:
+        return False
+    sa, sb = sorted(float(np.dot(p, d)) for p in a[[0, -1]]), sorted(float(np.dot(p, d)) for p in b[[0, -1]])
+    overlap = min(sa[1], sb[1]) - max(sa[0], sb[0])
+    return overlap >= 0.5 * min(sa[1] - sa[0], sb[1] - sb[0])
+
+
+def paint_groups(lines: list[tuple[int, FloatArray]]) -> tuple[list[list[int]], set[int]]:
+    """Painted lines of a map's stop lines: groups of ids (touching or stacked) and the ids left unpainted.
+
+    Ids are those of ``lines``; of each stacked pair the later id (in ``lines`` order) is not painted.
+    """
+    parent = list(range(len(lines)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    unpainted: set[int] = set()
+    if lines:
+        geoms = [LineString(xy) for _, xy in lines]
+        tree = STRtree(geoms)
+        for i, g in enumerate(geoms):
+            for j in sorted(int(k) for k in tree.query(g.buffer(STACK_M))):
+                if j <= i:
+                    continue
+                a, b = lines[i][1], lines[j][1]
+                is_stack = stacked(a, b)
+                if is_stack or touching(a, b):
+                    parent[root(j)] = root(i)
+                    if is_stack and lines[i][0] not in unpainted:
+                        unpainted.add(lines[j][0])
+    groups: dict[int, list[int]] = {}
+    for i, (sid, _) in enumerate(lines):
+        groups.setdefault(root(i), []).append(sid)
+    return [groups[k] for k in sorted(groups)], unpainted
+
+
+def junction_lanelets(hd: HDMap) -> set[int]:
+    """Road lanelets inside junctions: past a stop line and turning, crossing another path, or short."""
+    road = {lid: lt for lid, lt in hd.lanelets.items() if lt.is_road}
+    ids = sorted(road)
+    crossing: set[int] = set()
+    if ids:
+        lines = [LineString(road[i].centerline_m) for i in ids]
+        a, b = STRtree(lines).query(lines, predicate="crosses")
+        crossing = {ids[int(i)] for i, j in zip(a.tolist(), b.tolist(), strict=True) if i != j}
+    stop_lanelets = {lid for sl in hd.stop_line_list() for lid in sl.lanelet_ids}
+    out = set()
+    for lid in stop_lanelets:
+        lt = hd.lanelets.get(lid)
+        for s in lt.successors if lt is not None else ():
+            nxt = road.get(s)
+            if nxt is None or s in stop_lanelets:
+                continue
+            length = float(np.sum(np.hypot(*np.diff(nxt.centerline_m, axis=0).T)))
+            if "turn_direction" in nxt.tags or s in crossing or length < 40.0:
+                out.add(s)
+    return out
+
+
+def unpainted_ways(hd: HDMap) -> set[int]:
+    """Line ways that bound only junction lanelets (streets leave them blank)."""
+    inside = junction_lanelets(hd)
+    users: dict[int, set[int]] = {}
+    for lid, lt in hd.lanelets.items():
+        for w in (lt.left_id, lt.right_id):
+            users.setdefault(w, set()).add(lid)
+    return {w for w, lids in users.items() if lids and lids <= inside}
