@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import shapely
+from shapely.geometry import LineString
 
 from mapcheck.errors import ConfigError
 from mapcheck.geo import SE3
@@ -97,6 +99,8 @@ class DriveSummary:
     passes_done: int  # crossings of the focus intersection's stop lines
     focus_intersection: str
     segments: int  # drive segments (a new one starts after a 1 s gap where the lanes end)
+    standing_s: float = 0.0  # simulated time the ego stood still (v < 0.05 m/s)
+    lines_within_10m: list[int] = field(default_factory=list)  # stop lines the ego's rear axle came within 10 m of
     ego_trace: FloatArray = field(repr=False, default_factory=lambda: np.zeros((0, 7)))
 
     def to_json(self) -> dict[str, object]:
@@ -290,8 +294,17 @@ def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConf
     same = np.diff(trace[:, 6]) == 0
     dist = float(np.sum(np.hypot(np.diff(trace[:, 1]), np.diff(trace[:, 2]))[same]))
     focus_passes = sum(1 for _, sl, _ in crossings if sl in planner.focus_stop_lines)
+    standing_s = float(np.sum(trace[:, 4] < 0.05)) * dt
     return DriveSummary(str(out), cfg.fmt, cfg.duration_s, dist, counts, passed, crossings, full_stops,
-                        focus_passes, planner.focus, planner.segments, trace)
+                        focus_passes, planner.focus, planner.segments, round(standing_s, 2),
+                        lines_near_trace(hdmap, trace[:, 1:3], 10.0), trace)
+
+
+def lines_near_trace(hdmap: HDMap, xy_m: FloatArray, within_m: float) -> list[int]:
+    """Ids of the map's stop lines that some point of ``xy_m`` (map frame) comes within ``within_m`` of."""
+    pts = shapely.points(xy_m)
+    return [sl.id for sl in hdmap.stop_line_list()
+            if len(xy_m) and float(np.min(shapely.distance(pts, LineString(sl.xy_m)))) <= within_m]
 
 
 def _se3(x: float, y: float, z: float, yaw: float) -> SE3:

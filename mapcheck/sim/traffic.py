@@ -31,6 +31,11 @@ __all__ = [
 
 
 
+STUCK_S = 30.0  # a vehicle standing this long, not at a red light, leaves (deadlocks and jams clear)
+SIGN_PATIENCE_S = 8.0  # at a stop sign, wait at most this long for the whole junction to clear
+PED_WAIT_S = (8.0, 40.0)  # a pedestrian waits this long at the kerb before crossing again
+
+
 @dataclass
 class Vehicle:
     """A lane-following vehicle (the ego is one too); ``s_m`` is its centre's arc length along ``path``."""
@@ -55,6 +60,7 @@ class Vehicle:
     ready_since_s: float = math.nan  # stop-sign dwell finished, waiting for the intersection
     released: bool = False  # may cross the pending stop line
     rng_dwell_s: float = 1.5
+    still_since_s: float = math.nan  # standing (v < 0.2 m/s) since; NaN while moving
 
     @property
     def front_s_m(self) -> float:
@@ -114,7 +120,7 @@ class Pedestrian:
         return self.speed_mps * math.cos(yaw), self.speed_mps * math.sin(yaw)
 
     def step(self, t_s: float, dt: float, rng: np.random.Generator) -> None:
-        """Walk; at an end pause 2-8 s and turn around."""
+        """Walk; at an end wait ``PED_WAIT_S`` (for the crossing's turn) and turn around."""
         if t_s < self.pause_until_s:
             return
         self.s_m += self.direction * self.speed_mps * dt
@@ -122,7 +128,7 @@ class Pedestrian:
         if self.s_m >= end or self.s_m <= 0.0:
             self.s_m = min(max(self.s_m, 0.0), end)
             self.direction *= -1
-            self.pause_until_s = t_s + float(rng.uniform(2.0, 8.0))
+            self.pause_until_s = t_s + float(rng.uniform(*PED_WAIT_S))
 
 
 # (label, length, width, height, share) of the vehicle mix
@@ -240,9 +246,13 @@ class TrafficSim:
                 v.next_stop += 1  # passed the line
                 v.stopped_since_s = v.ready_since_s = math.nan
                 v.released = False
+            if v.v_mps >= 0.2:
+                v.still_since_s = math.nan
+            elif not math.isfinite(v.still_since_s):
+                v.still_since_s = t_s
         for ped in self.pedestrians:
             ped.step(t_s, dt, self.rng)
-        self._recycle()
+        self._recycle(t_s)
 
     def _pending(self, v: Vehicle) -> tuple[float, StopControl] | None:
         return v.path.stops[v.next_stop] if v.next_stop < len(v.path.stops) else None
@@ -326,7 +336,8 @@ class TrafficSim:
                     v.stopped_since_s = t_s
                 if t_s - v.stopped_since_s >= v.rng_dwell_s and not math.isfinite(v.ready_since_s):
                     v.ready_since_s = t_s
-            if math.isfinite(v.ready_since_s) and ctrl.intersection_id not in busy:
+            patient = t_s - v.ready_since_s < SIGN_PATIENCE_S  # then go when the crossing paths are clear
+            if math.isfinite(v.ready_since_s) and (ctrl.intersection_id not in busy or not patient):
                 if waiting.get(ctrl.intersection_id, (v.ready_since_s, v.id)) == (v.ready_since_s, v.id):
                     must_stop = False
                     v.released = True
@@ -335,14 +346,22 @@ class TrafficSim:
             a = min(a, v.stop_accel(gap_line - 0.3))
         return a
 
-    def _recycle(self) -> None:
+    def _stuck(self, v: Vehicle, t_s: float) -> bool:
+        """Standing for ``STUCK_S`` and not queued at a red light: a deadlock or a jam; the vehicle leaves."""
+        if not math.isfinite(v.still_since_s) or t_s - v.still_since_s < STUCK_S:
+            return False
+        pending = self._pending(v)
+        return pending is None or pending[1].kind != "light" or self.graph.light_state(pending[1], t_s) != "red"
+
+    def _recycle(self, t_s: float = 0.0) -> None:
         center = self._center()
         keep: list[Vehicle] = []
         for v in self.vehicles:
             self._extend(v, 120.0)
             x, y, _ = v.path.pose_at(v.s_m)
             at_end = v.s_m >= v.path.length_m - 0.5 * v.length_m
-            if not at_end and math.hypot(x - center[0], y - center[1]) <= self.despawn_m:
+            near = math.hypot(x - center[0], y - center[1]) <= self.despawn_m
+            if not at_end and near and not self._stuck(v, t_s):
                 keep.append(v)
         self.vehicles = keep
         self.pedestrians = [p for p in self.pedestrians
