@@ -8,6 +8,7 @@ folder name (``simulate world --out DIR`` writes ``DIR/map.osm``) or file stem; 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -27,10 +28,34 @@ def town_of(map_path: str | Path) -> str:
     return p.parent.name if p.stem == "map" and p.parent.name else p.stem
 
 
-def label_lines(hdmap: HDMap, include_implicit: bool = False) -> tuple[list[np.ndarray], list[float]]:
-    """Map-frame polylines to label and their widths (implicit lanelet-end lines optional, 0.3 m)."""
-    lines = [np.asarray(sl.xy_m, dtype=np.float64) for sl in hdmap.stop_line_list()]
-    widths = [line_width_m(sl.tags) for sl in hdmap.stop_line_list()]
+def painted_stop_ids(map_path: str | Path) -> set[int] | None:
+    """Stop-line ids a simulated world paints (its world.json beside the map), or None without a world file.
+
+    A world around a real map paints one of a stacked pair of map lines (sim/real_paint.py): the other is no
+    paint on the street and is not labelled.
+    """
+    world = Path(map_path).parent / "world.json"
+    if not world.is_file():
+        return None
+    doc = json.loads(world.read_text(encoding="utf-8"))
+    return {int(p["map_id"]) for p in doc.get("paint", []) if p.get("kind") == "stop_line"}
+
+
+def label_lines(
+    hdmap: HDMap, include_implicit: bool = False, painted: set[int] | None = None
+) -> tuple[list[np.ndarray], list[float]]:
+    """Map-frame polylines to label and their widths (implicit lanelet-end lines optional, 0.3 m).
+
+    ``painted``, where given, keeps only the stop lines with those ids.
+    """
+    keep = [sl for sl in hdmap.stop_line_list() if painted is None or sl.id in painted]
+    if painted is not None and hdmap.stop_lines and not keep:
+        raise InputError(
+            f"{hdmap.source}: its world.json paints none of the map's stop lines",
+            hint="the world file beside the map belongs to another map: rebuild the world or move it away",
+        )
+    lines = [np.asarray(sl.xy_m, dtype=np.float64) for sl in keep]
+    widths = [line_width_m(sl.tags) for sl in keep]
     if include_implicit:
         for il in hdmap.implicit_stop_lines:
             lines.append(np.asarray(il.xy_m, dtype=np.float64))
@@ -95,7 +120,7 @@ def build_dataset(
         raise InputError(f"--every-n must be >= 1, got {every_n}")
     cfg = config or Config.default()
     hdmap = load_map(map_path, cfg)
-    lines, widths = label_lines(hdmap, include_implicit)
+    lines, widths = label_lines(hdmap, include_implicit, painted_stop_ids(map_path))
     spec = spec_from_config(cfg)
     town_name = town or town_of(map_path)
     info = {
