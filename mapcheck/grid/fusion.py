@@ -48,6 +48,11 @@ CHANNEL_GROUPS: dict[str, tuple[str, ...]] = {
 }
 
 
+# Fuser.channel_frames keys: all frames, then the frames with a used sweep, with any ground layer, with each one,
+# with the log's tracks and with lidar-derived tracks.
+CHANNEL_INPUTS: tuple[str, ...] = ("frames", "lidar", "camera", "markings", "semantics", "tracks", "derived_tracks")
+
+
 @dataclass(frozen=True)
 class GridFrame:
     """One vehicle-centred grid: ``grid`` (C, H, W) float32 with ``channels`` names, at ``stamp_ns``.
@@ -126,6 +131,8 @@ class Fuser:
         self._stamp_ns: int | None = None
         self.n_frames = 0
         self.last_tracks: TrackedObjects | None = None
+        # frames whose input had each kind of data (docs/grid.md): what a report says the log supplied
+        self.channel_frames: dict[str, int] = dict.fromkeys(CHANNEL_INPUTS, 0)
 
     def update(self, frame: SensorFrame) -> None:
         """Integrate one frame: its sweep, new camera layers and new tracks (or lidar-derived tracks)."""
@@ -145,6 +152,7 @@ class Fuser:
         result = self._lidar.integrate(self.world, frame, frame.prepared.get("lidar"))
         if result.n_used > 0:
             self._valid["lidar"] = True
+        self._count_inputs(frame, result.n_used > 0)
         for name, layer in frame.ground.items():
             if self._ground_stamps.get(name) == layer.stamp_ns:
                 continue
@@ -158,12 +166,23 @@ class Fuser:
             det = cluster_obstacles(result.obstacle_cells, self.world.grid, self.params.tracker)
             tracks = self._tracker.update(frame.stamp_ns, det)
             self._derived_used = True
+            self.channel_frames["derived_tracks"] += 1
         if tracks is not None:
             self._valid["tracks"] = True
             if tracks.stamp_ns != self._tracks_stamp:
                 self._tracks_stamp = tracks.stamp_ns
                 self._traffic.deposit(self.world, tracks, frame.map_T_base)
                 self.last_tracks = tracks
+
+    def _count_inputs(self, frame: SensorFrame, lidar_used: bool) -> None:
+        """Count the frame in ``channel_frames`` for each input it carries (derived tracks are counted in update)."""
+        c = self.channel_frames
+        c["frames"] += 1
+        c["lidar"] += int(lidar_used)
+        c["camera"] += int(bool(frame.ground))
+        for name in ("markings", "semantics"):
+            c[name] += int(name in frame.ground)
+        c["tracks"] += int(frame.tracks is not None)
 
     def prepare_frame(self, frame: SensorFrame) -> SensorFrame:
         """``frame`` with the work that needs no accumulator done (``LogReplay.frames(prepare=...)``).

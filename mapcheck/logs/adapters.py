@@ -112,27 +112,48 @@ def tracks_mapcheck(msg: Any, log_ns: int) -> TrackedObjects:
     )
 
 
-def tracks_autoware(msg: Any, log_ns: int) -> TrackedObjects:
-    """autoware_perception_msgs/TrackedObjects -> TrackedObjects (twist is in the object frame)."""
+def _object_id(o: Any, stamp: int, k: int, kind: str) -> int:
+    """A tracked/predicted object's UUID as int63; a detection (no id) gets one no other message reuses."""
+    if kind == "detected":
+        return -((stamp // 1_000_000) * 1024 + k + 1)  # by message (ms) and index: not joined across updates
+    uuid = bytes(np.asarray(o.object_id.uuid, dtype=np.uint8))
+    return int.from_bytes(uuid[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF
+
+
+def _pose_twist(o: Any, kind: str) -> tuple[Any, Any]:
+    """(geometry_msgs/Pose, linear twist or None when unknown) of an object's kinematics."""
+    kin = o.kinematics
+    if kind == "predicted":
+        return kin.initial_pose_with_covariance.pose, kin.initial_twist_with_covariance.twist.linear
+    if kind == "detected" and not bool(kin.has_twist):
+        return kin.pose_with_covariance.pose, None
+    return kin.pose_with_covariance.pose, kin.twist_with_covariance.twist.linear
+
+
+def tracks_autoware(msg: Any, log_ns: int, kind: str = "tracked") -> TrackedObjects:
+    """Autoware Tracked/Predicted/DetectedObjects (either package) -> TrackedObjects.
+
+    ``kind`` is "tracked", "predicted" (the initial kinematics) or "detected" (no ids; velocity NaN without
+    ``has_twist``). The twist is in the object frame and is rotated into the header frame.
+    """
     objs = list(msg.objects)
     n = len(objs)
+    stamp = stamp_ns(msg, log_ns)
     ids, labels, xy, yaw, vel, size = [], [], [], [], [], []
-    for o in objs:
-        uuid = bytes(np.asarray(o.object_id.uuid, dtype=np.uint8))
-        ids.append(int.from_bytes(uuid[:8], "little") & 0x7FFF_FFFF_FFFF_FFFF)
+    for k, o in enumerate(objs):
+        ids.append(_object_id(o, stamp, k, kind))
         best = max(o.classification, key=lambda c: c.probability, default=None)
         lab = int(best.label) if best is not None else 0
         labels.append(_AUTOWARE_LABELS[lab] if 0 <= lab < len(_AUTOWARE_LABELS) else 0)
-        pose = o.kinematics.pose_with_covariance.pose
+        pose, tw = _pose_twist(o, kind)
         h = _yaw(pose.orientation)
-        tw = o.kinematics.twist_with_covariance.twist.linear
         c, s = math.cos(h), math.sin(h)
         xy.append((pose.position.x, pose.position.y))
         yaw.append(h)
-        vel.append((c * tw.x - s * tw.y, s * tw.x + c * tw.y))
+        vel.append((math.nan, math.nan) if tw is None else (c * tw.x - s * tw.y, s * tw.x + c * tw.y))
         size.append((o.shape.dimensions.x, o.shape.dimensions.y))
     return TrackedObjects(
-        stamp_ns(msg, log_ns), frame(msg.header.frame_id) or "map", np.array(ids, dtype=np.int64),
+        stamp, frame(msg.header.frame_id) or "map", np.array(ids, dtype=np.int64),
         np.array(labels, dtype=np.uint8), np.array(xy, dtype=np.float64).reshape(n, 2),
         np.array(yaw, dtype=np.float64), np.array(vel, dtype=np.float64).reshape(n, 2),
         np.array(size, dtype=np.float64).reshape(n, 2),

@@ -1,7 +1,8 @@
 """Message types mapcheck reads and the simulator writes, registered in one rosbags typestore.
 
 Standard ROS 2 types come from rosbags' Humble store; mapcheck's own tracked-object type is defined here
-and embedded in every log the simulator writes, so rosbags' AnyReader reads it without set-up.
+and embedded in every log the simulator writes, so rosbags' AnyReader reads it without set-up. The Autoware
+perception messages (``autoware_msgs``) are added too, for logs that embed no definitions.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from functools import cache
 from typing import Any
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from mapcheck.logs.autoware_msgs import autoware_types
 
 TRACKED_OBJECT_MSG = """\
 uint64 id
@@ -44,9 +47,9 @@ SIM_TOPICS: dict[str, tuple[str, str]] = {
 
 @cache
 def typestore() -> Any:
-    """The ROS 2 Humble typestore with mapcheck's own message types added."""
+    """The ROS 2 Humble typestore with mapcheck's own and the Autoware perception message types added."""
     store = get_typestore(Stores.ROS2_HUMBLE)
-    types: dict[str, Any] = {}
+    types: dict[str, Any] = autoware_types(set(store.fielddefs))
     for name, text in CUSTOM_MSGS.items():
         types.update(get_types_from_msg(text, name))
     store.register(types)

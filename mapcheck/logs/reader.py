@@ -1,9 +1,10 @@
 """Open the files of a (split) drive log as sources that yield raw messages in log-time order.
 
 One source per file (or per rosbag2 folder with metadata.yaml), each through rosbags' AnyReader with mapcheck's
-typestore as default; files are recognized by content (magic bytes), not by name. A file rosbags cannot open
-(a truncated ROS 1 bag or MCAP) is scanned front to back by ``mapcheck.logs.recover`` instead; one that cannot
-be read at all is reported and left out, and only when nothing is readable is it an error.
+typestore as default (also for the types a log that defines only some of leaves out); files are recognized by
+content (magic bytes), not by name. A file rosbags cannot open (a truncated ROS 1 bag or MCAP) is scanned front
+to back by ``mapcheck.logs.recover`` instead; one that cannot be read at all is reported and left out, and only
+when nothing is readable is it an error.
 
 A rosbag2 folder's time span and counts come from its storage files, not from what metadata.yaml claims. An
 MCAP chunk that fails its CRC stops rosbags; the file is then read on by the salvage scanner, which skips
@@ -209,6 +210,7 @@ def _open_one(path: Path, fmt: str, issues: IssueLog) -> Source | None:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
         return _salvage(path, fmt, one_line(exc), issues)
+    _add_missing_types(reader)
     src = Source(path, fmt, reader=reader, store=reader.typestore, tmpdir=tmp)
     for topic, info in reader.topics.items():
         src.topics[topic] = TopicCount(info.msgtype or "?", int(info.msgcount))
@@ -223,6 +225,14 @@ def _open_one(path: Path, fmt: str, issues: IssueLog) -> Source | None:
             getattr(r, "compression_mode", None) == "message" for r in reader.readers):
         src.mcap_files = [Path(st.path) for st in storages]
     return src
+
+
+def _add_missing_types(reader: Any) -> None:
+    """Give a log that defines some of its types but not all (rosbags then ignores the default) mapcheck's others."""
+    store = reader.typestore
+    if all(c.msgtype in store.fielddefs for c in reader.connections):
+        return
+    store.register({k: v for k, v in typestore().fielddefs.items() if k not in store.fielddefs})
 
 
 def _use_stored_facts(src: Source, storages: list[Any]) -> None:

@@ -21,12 +21,13 @@ from mapcheck.errors import ConfigError, LogError
 from mapcheck.geo import SE3, MapFrame
 from mapcheck.logs import adapters, framing
 from mapcheck.logs import prefetch as pf
+from mapcheck.logs.autoware_msgs import object_list_kind
 from mapcheck.logs.issues import IssueLog, ReplayIssue
 from mapcheck.logs.pointcloud import decode_pointcloud2
 from mapcheck.logs.posefeed import PoseFeed
 from mapcheck.logs.poses import PoseTrack, TfTree
 from mapcheck.logs.reader import Source, merged_messages, open_sources
-from mapcheck.logs.roles import AUTOWARE_TRACKS, POSE_KINDS, TF_STATIC_TOPIC, TF_TOPIC, Roles, resolve_roles
+from mapcheck.logs.roles import POSE_KINDS, TF_STATIC_TOPIC, TF_TOPIC, Roles, resolve_roles
 from mapcheck.logs.types import GroundLayer, LidarSweep, PoseSample, SensorFrame, TrackedObjects
 
 
@@ -266,9 +267,10 @@ class LogReplay:
 
     # ---- helpers used by framing ---------------------------------------------------------------------------
     def decode_tracks(self, msg: Any, msgtype: str, log_ns: int) -> TrackedObjects:
-        """A tracks message -> TrackedObjects."""
-        if msgtype == AUTOWARE_TRACKS:
-            return adapters.tracks_autoware(msg, log_ns)
+        """A tracks message -> TrackedObjects (mapcheck's own, or an Autoware object list of either package)."""
+        kind = object_list_kind(msgtype)
+        if kind is not None:
+            return adapters.tracks_autoware(msg, log_ns, kind)
         return adapters.tracks_mapcheck(msg, log_ns)
 
     def decode_ground(self, msg: Any, name: str, log_ns: int) -> GroundLayer:

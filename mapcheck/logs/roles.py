@@ -3,7 +3,9 @@
 Roles: lidar, pose, gnss, tracks, markings, semantics (plus the fixed /tf and /tf_static). A topic set in
 config (``[logs] lidar_topic`` ...) always wins; otherwise ``logs.preset`` picks "mapcheck" (the simulator's
 topics), "autoware", or "auto": a preset's topic when present with the right type, else the one topic of the
-role's type; several candidates leave the role unresolved with the candidates named.
+role's type; several candidates leave the role unresolved with the candidates named. A preset may name several
+topics for a role (Autoware's tracked, predicted and detected objects), tried in order; for pose and tracks a
+more preferred type wins over the others (tracked over predicted over detected objects).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 
 from mapcheck.config import Config
 from mapcheck.errors import ConfigError, LogError
+from mapcheck.logs.autoware_msgs import OBJECT_LIST_TYPES
 from mapcheck.logs.msgs import SIM_TOPICS
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -29,7 +32,7 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "lidar": (POINTCLOUD2,),
     "pose": (ODOMETRY, POSE_COV, POSE_STAMPED),  # in order of preference; TFMessage/NavSatFix by config or fallback
     "gnss": (NAVSATFIX,),
-    "tracks": (MAPCHECK_TRACKS, AUTOWARE_TRACKS),
+    "tracks": (MAPCHECK_TRACKS, *OBJECT_LIST_TYPES),  # in order of preference
     "markings": (OCCUPANCY_GRID,),
     "semantics": (OCCUPANCY_GRID,),
 }
@@ -44,6 +47,16 @@ PRESETS: dict[str, dict[str, str]] = {
         "pose": "/localization/kinematic_state",
         "gnss": "/sensing/gnss/ublox/nav_sat_fix",
         "tracks": "/perception/object_recognition/tracking/objects",
+    },
+}
+# More topics a preset tries for a role after the one in PRESETS, in order.
+PRESET_ALTERNATIVES: dict[str, dict[str, tuple[str, ...]]] = {
+    "autoware": {
+        "tracks": (
+            "/perception/object_recognition/tracks",  # TrackedObjects under a shorter name
+            "/perception/object_recognition/objects",  # PredictedObjects
+            "/perception/object_recognition/detection/objects",  # DetectedObjects
+        ),
     },
 }
 PRESET_NAMES: tuple[str, ...] = ("auto", *PRESETS)
@@ -115,6 +128,32 @@ def _ground_config(value: str) -> dict[str, str]:
     return out
 
 
+def preset_topics(preset: str, role: str) -> tuple[str, ...]:
+    """The topics a preset names for a role, in the order they are tried."""
+    first = PRESETS[preset].get(role)
+    return (*((first,) if first else ()), *PRESET_ALTERNATIVES.get(preset, {}).get(role, ()))
+
+
+def _preset_choice(preset: str, role: str, types: Mapping[str, str], taken: set[str], how: str) -> RoleChoice | None:
+    """The first topic of a preset for a role that is in the log with a type of the role (and not taken)."""
+    for t in preset_topics(preset, role):
+        if t in types and types[t] in ROLE_TYPES[role] and t not in taken:
+            return RoleChoice(role, t, types[t], how)
+    return None
+
+
+def _by_type(role: str, pool: list[str], types: Mapping[str, str]) -> RoleChoice | None:
+    """The one topic of the most preferred type in ``pool``; an ambiguous choice when that type has several."""
+    for typ in ROLE_TYPES[role]:
+        same = [t for t in pool if types[t] == typ]
+        if len(same) == 1:
+            return RoleChoice(role, same[0], typ, "auto")
+        if len(same) > 1:
+            return RoleChoice(role, None, None, "none", tuple(same),
+                              f"ambiguous: {len(same)} {typ} topics ({', '.join(same)})")
+    return None
+
+
 def _configured(cfg: Config) -> dict[str, str]:
     out = {r: str(cfg.get("logs", f"{r}_topic")) for r in ("lidar", "pose", "gnss", "tracks")}
     out.update(_ground_config(str(cfg.get("logs", "ground_topic"))))
@@ -123,21 +162,19 @@ def _configured(cfg: Config) -> dict[str, str]:
 
 def _auto(role: str, types: Mapping[str, str], taken: set[str]) -> RoleChoice:
     wanted = ROLE_TYPES[role]
-    for name, preset in PRESETS.items():  # a known preset topic of the right type
-        t = preset.get(role)
-        if t is not None and t in types and types[t] in wanted and t not in taken:
-            return RoleChoice(role, t, types[t], f"auto (preset {name})")
+    for name in PRESETS:  # a known preset topic of the right type
+        found = _preset_choice(name, role, types, taken, f"auto (preset {name})")
+        if found is not None:
+            return found
     pool = [t for t in sorted(types) if types[t] in wanted and t not in taken]
     if role in ("markings", "semantics"):
         pool = [t for t in pool if role[:-1] in t.lower()]  # layers are told apart by topic name
+    if role == "tracks" and pool:  # every pool topic has a role type: _by_type chooses or names them
+        return _by_type(role, pool, types) or RoleChoice(role, None, None, "none")
     if role == "pose":
-        for typ in wanted:  # by preference of type
-            same = [t for t in pool if types[t] == typ]
-            if len(same) == 1:
-                return RoleChoice(role, same[0], typ, "auto")
-            if len(same) > 1:
-                return RoleChoice(role, None, None, "none", tuple(same),
-                                  f"ambiguous: {len(same)} {typ} topics ({', '.join(same)})")
+        by_type = _by_type(role, pool, types)
+        if by_type is not None:
+            return by_type
         if TF_TOPIC in types:
             return RoleChoice(role, TF_TOPIC, TFMESSAGE, "auto (tf chain)")
         gnss = [t for t in sorted(types) if types[t] == NAVSATFIX]
@@ -150,6 +187,20 @@ def _auto(role: str, types: Mapping[str, str], taken: set[str]) -> RoleChoice:
     if len(pool) > 1:
         return RoleChoice(role, None, None, "none", tuple(pool), f"ambiguous: {', '.join(pool)}")
     return RoleChoice(role, None, None, "none", (), f"no {' or '.join(wanted)} topic in the log")
+
+
+def _no_preset_topic(preset: str, role: str, types: Mapping[str, str]) -> RoleChoice:
+    """The unresolved choice of a role whose preset topics are all absent or of another type."""
+    topics = preset_topics(preset, role)
+    if not topics:
+        return RoleChoice(role, None, None, "none", (), f"preset {preset} has no {role} topic")
+    def why(t: str) -> str:
+        return "not in the log" if t not in types else f"of type {types[t]}"
+
+    if len(topics) == 1:
+        return RoleChoice(role, None, None, "none", (), f"topic {topics[0]} of preset {preset} is {why(topics[0])}")
+    whys = "; ".join(f"{t} is {why(t)}" for t in topics)
+    return RoleChoice(role, None, None, "none", (), f"no topic of preset {preset}: {whys}")
 
 
 def resolve_roles(types: Mapping[str, str], cfg: Config) -> Roles:
@@ -172,15 +223,8 @@ def resolve_roles(types: Mapping[str, str], cfg: Config) -> Roles:
             else:
                 choices[role] = RoleChoice(role, t, types[t], "config")
         elif preset != "auto":
-            pt = PRESETS[preset].get(role)
-            if pt is not None and pt in types and types[pt] in ROLE_TYPES[role]:
-                choices[role] = RoleChoice(role, pt, types[pt], f"preset:{preset}")
-            else:
-                t = pt or ""
-                why = "not in the log" if t not in types else f"of type {types[t]}"
-                choices[role] = RoleChoice(role, None, None, "none", (),
-                                           f"topic {t} of preset {preset} is {why}" if t else f"preset {preset} "
-                                           f"has no {role} topic")
+            choices[role] = _preset_choice(preset, role, types, set(), f"preset:{preset}") or _no_preset_topic(
+                preset, role, types)
         else:
             choices[role] = _auto(role, types, taken)
         if choices[role].topic:
