@@ -15,6 +15,7 @@ import numpy as np
 
 from mapcheck.changes.findings import Finding
 from mapcheck.geo import MapFrame
+from mapcheck.report.channels import channels_line
 
 COLORS = {"confirmed": "#2e7d32", "moved": "#ef6c00", "missing": "#c62828", "new": "#1565c0", "unobserved": "#9e9e9e"}
 
@@ -127,10 +128,22 @@ def _logs_html(summary: dict[str, Any]) -> str:
     return (
         f'<h2>Logs</h2><table class="sortable" id="logs"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(rows)}</tbody></table>"
+        f"{_channels_html(logs)}"
         '<h2>Log issues</h2>'
         + (f'<table class="sortable" id="log-issues"><thead><tr>{ihead}</tr></thead><tbody>{"".join(irows)}</tbody>'
            "</table>" if irows else "<p>none</p>")
     )
+
+
+def _channels_html(logs: list[dict[str, Any]]) -> str:
+    """One "Channels" line per log: the frames with lidar, camera layers and traffic, and the missing groups."""
+    if not logs:
+        return ""
+    items = "".join(
+        f'<li class="channels">Channels of <b>{_e(e.get("name", ""))}</b>: {_e(channels_line(e.get("channels")))}</li>'
+        for e in logs
+    )
+    return f'<h2>Channels</h2><ul id="channels">{items}</ul>'
 
 
 _COLUMNS = ("finding", "stop line", "intersection", "offset m", "angle deg", "observations", "detections",

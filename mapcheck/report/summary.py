@@ -3,8 +3,9 @@
 The ``issues`` list has the shape of Autoware's lanelet2 map validator output (``issue_code``,
 ``severity``, ``primitive``, ``id``, ``message``) so tools that parse that output read ours too. It holds the
 findings that are not 'confirmed' and, after them, the logs' issues (``primitive`` "log", ``issue_code``
-"log.<kind>", plus ``log``, ``kind``, ``topic`` and ``time``). ``skipped_logs`` lists the logs the run did not
-use, each with the kind and the one-line reason.
+"log.<kind>", plus ``log``, ``kind``, ``topic`` and ``time``), then one ``log.channel_missing`` warning per
+sensor group a log did not supply (report/channels.py; the log's ``channels`` object in ``inputs`` has the
+counts). ``skipped_logs`` lists the logs the run did not use, each with the kind and the one-line reason.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from mapcheck.changes.findings import FINDINGS, Finding
+from mapcheck.report.channels import channel_issues
 
 ISSUE_CODES: dict[str, tuple[str, str]] = {
     "moved": ("stop_line.moved", "Error"),
@@ -156,7 +158,7 @@ def summary_document(
         "inputs": inputs,
         "model": model,
         "config_hash": config_hash,
-        "issues": issues_list(findings) + log_issues_list(inputs),
+        "issues": issues_list(findings) + log_issues_list(inputs) + channel_issues(inputs),
         "skipped_logs": skipped_logs(inputs),
     }
     if stages_s is not None:

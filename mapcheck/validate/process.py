@@ -19,7 +19,7 @@ from mapcheck.changes.traffic import moving_vehicles, stopped_vehicles
 from mapcheck.config import Config
 from mapcheck.detect.segments import Segment, Threshold, mask_to_segments, threshold_map
 from mapcheck.errors import LogError
-from mapcheck.grid.fusion import Fuser, GridFrame
+from mapcheck.grid.fusion import CHANNEL_INPUTS, Fuser, GridFrame
 from mapcheck.logs.issues import ReplayIssue
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.typing import FloatArray
@@ -69,6 +69,7 @@ class LogResult:
     """What one log contributed: frames with detections, snapshots, issues and stage timings.
 
     ``issues`` are structured (``issue_dict``); an issue of a SKIP_KINDS kind means the log is not used.
+    ``channels`` are fusion's input counts (``Fuser.channel_frames``; None when not recorded).
     """
 
     log: str
@@ -80,6 +81,7 @@ class LogResult:
     log_duration_s: float = 0.0
     cached: bool = False
     ego_trace: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) t_s, x_m, y_m per sweep
+    channels: dict[str, int] | None = None
 
     def skip_issue(self) -> dict[str, Any] | None:
         """The first issue that makes this log skipped (a SKIP_KINDS kind), or None."""
@@ -101,6 +103,7 @@ class ReplayStats:
     stopped: dict[int, tuple[tuple[float, float, float], ...]] = field(default_factory=dict)
     moving: dict[int, tuple[tuple[float, float, float, float, float], ...]] = field(default_factory=dict)
     ego_trace: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, x_m, y_m) of every sweep
+    channels: dict[str, int] = field(default_factory=dict)  # the fuser's channel_frames after the replay
 
 
 def model_threshold(predictor: StopLinePredictor, config: Config) -> Threshold:
@@ -209,6 +212,7 @@ def _fuse_and_infer(
         pending: list[GridFrame] = []
         prev: GridFrame | None = None
         t0 = time.perf_counter()
+        stats.channels = fuser.channel_frames  # the same dict: up to date however far the replay got
         for frame in replay.frames(prepare=fuser.prepare_frame):
             fuser.update(frame)
             stats.frames += 1
@@ -286,7 +290,12 @@ def process_log(
     stages = dict(stats.stages_s)
     stages["total"] = time.perf_counter() - t_all
     return LogResult(log.name, log.sha256(), frames, snaps, stats.records + issues, stages, stats.duration_s,
-                     ego_trace=trace)
+                     ego_trace=trace, channels=channel_counts(stats))
+
+
+def channel_counts(stats: ReplayStats) -> dict[str, int]:
+    """The fuser's per-input frame counts of a prediction pass, every key present (zeros before any frame)."""
+    return {k: int(stats.channels.get(k, 0)) for k in CHANNEL_INPUTS}
 
 
 def trace_span_s(trace: FloatArray) -> float:

@@ -1,7 +1,8 @@
 """One log's result as a JSON-ready document and back (what the evidence store holds), checked on the way in.
 
 The document holds the frames' detections (map frame), the ego poses, the vehicles stopped and moving, the
-log's issues, stage times and duration; ``parse_result`` refuses (ValueError) a document of another shape, so a
+log's issues, stage times, duration and which inputs it supplied (``channels``: fusion's counts, so a store hit
+reports the same channels); ``parse_result`` refuses (ValueError) a document of another shape, so a
 damaged store entry is a miss.
 """
 
@@ -43,6 +44,7 @@ def result_doc(res: LogResult) -> dict[str, Any]:
             for f in res.frames
         ],
         "ego_trace": np.round(res.ego_trace, 3).tolist(),
+        "channels": None if res.channels is None else dict(res.channels),
     }
 
 
@@ -74,6 +76,16 @@ def _get(doc: dict[str, Any], key: str, typ: type[T]) -> T:
     if not isinstance(v, typ) or isinstance(v, bool):
         raise _BadEntryError(f"{key!r} is not a {typ.__name__}")
     return v
+
+
+def _channels(v: object) -> dict[str, int] | None:
+    """Stored channel counts (None: absent, as in a document written before they were recorded)."""
+    if v is None:
+        return None
+    if not isinstance(v, dict) or not all(isinstance(k, str) and isinstance(n, int) and not isinstance(n, bool)
+                                          for k, n in v.items()):
+        raise _BadEntryError("channels is not an object of counts")
+    return {str(k): int(n) for k, n in v.items()}
 
 
 def _frame(log: str, f: object) -> FrameDetections:
@@ -108,4 +120,5 @@ def parse_result(doc: object, snapshots: dict[int, Path]) -> LogResult:
         _num(doc.get("log_duration_s")),
         cached=True,
         ego_trace=np.asarray(_rows(doc.get("ego_trace", []), 3), dtype=np.float64).reshape(-1, 3),
+        channels=_channels(doc.get("channels")),
     )

@@ -21,6 +21,7 @@ from mapcheck.hdmap import HDMap, load_map
 from mapcheck.io import write_text_atomic
 from mapcheck.model.api import StopLinePredictor
 from mapcheck.report import ReportInputs, write_report
+from mapcheck.report.channels import channel_presence
 from mapcheck.report.coverage import coverage_collection
 from mapcheck.report.gpkg import GpkgExtras
 from mapcheck.report.history import night_of, previous_report, track
@@ -199,7 +200,7 @@ def _decide_and_report(
     findings = run_decisions(hd, predictor.spec, kept, cfg, rates)
     t_decide = time.perf_counter() - t0
     info = ReportInputs(
-        inputs=_inputs(logs, results, map_path, map_sha, screen),
+        inputs=_inputs(logs, results, map_path, map_sha, screen, predictor.checkpoint.meta),
         model=_model_doc(predictor.checkpoint.path.name, model_sha, rates),
         config_hash=cfg.digest(),
         snapshots=_decisive_snapshots(findings, kept),
@@ -272,10 +273,12 @@ def _inputs(
     map_path: str | Path,
     map_sha: str,
     screen: LogScreen,
+    meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The report's ``inputs``: the map and, per log, its files, digest, frames, duration and issues.
+    """The report's ``inputs``: the map and, per log, its files, digest, frames, duration, channels and issues.
 
-    The issues are structured; ``overlap`` is how the drive lies against the map, ``skipped`` why it was not used.
+    The issues are structured; ``overlap`` is how the drive lies against the map, ``skipped`` why it was not used;
+    ``channels`` which inputs it supplied (report/channels.py; the lines quote the checkpoint ``meta``'s rates).
     """
     return {
         "map": {"path": str(map_path), "sha256": map_sha},
@@ -286,6 +289,7 @@ def _inputs(
                 "sha256": results[lg].sha256,
                 "frames": len(results[lg].frames),
                 "duration_s": round(results[lg].log_duration_s, 3),
+                "channels": channel_presence(results[lg].channels, meta),
                 **screen.log_fields(lg, results[lg]),
             }
             for lg in logs

@@ -3,9 +3,9 @@
 A store is a folder or an fsspec URL (``file://``, ``s3://``, ``gs://``). Each entry is
 ``evidence/<log sha[:2]>/<key>.parquet``: one row per inference frame (time, ego pose, the frame's detections as
 a WKB MultiLineString in the map frame with their scores, the vehicles stopped and moving), and the log's other
-facts (name, digests, duration, issues, ego trace, map frame) in the file's ``mapcheck`` metadata. Files follow
-GeoParquet 1.1 (a ``geo`` metadata key), so geopandas and QGIS read them. Snapshots of the frames go to
-``snapshots/<key>/`` before the evidence file, so a present evidence file has its snapshots.
+facts (name, digests, duration, issues, ego trace, channels supplied, map frame) in the file's ``mapcheck``
+metadata. Files follow GeoParquet 1.1 (a ``geo`` metadata key), so geopandas and QGIS read them. Snapshots of
+the frames go to ``snapshots/<key>/`` before the evidence file, so a present evidence file has its snapshots.
 
 Writes are atomic and safe with many concurrent writers: a writer puts its file under a unique temporary name
 and renames it into place (a single PUT on object stores); two writers of one key write the same evidence, so the
