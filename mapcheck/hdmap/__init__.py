@@ -6,9 +6,12 @@ from pathlib import Path
 
 from mapcheck.config import Config
 from mapcheck.errors import InputNotFoundError, MapError
+from mapcheck.hdmap.frames import PROJECTOR_FILE
 from mapcheck.hdmap.geojson import load_geojson, stop_lines_feature_collection, write_geojson
 from mapcheck.hdmap.lanelet2 import load_lanelet2
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Intersection, Lanelet, MapProblem, StopLine
+
+MAP_FILE = "lanelet2_map.osm"
 
 __all__ = [
     "HDMap",
@@ -18,6 +21,7 @@ __all__ = [
     "MapProblem",
     "StopLine",
     "load_map",
+    "map_file_of",
     "stop_lines_feature_collection",
     "write_geojson",
 ]
@@ -33,6 +37,27 @@ def _sniff(path: Path) -> str:
     return "unknown"
 
 
+def map_file_of(path: str | Path) -> Path:
+    """The map file MAP names: MAP itself, or the lanelet2_map.osm of a map folder (Autoware's layout).
+
+    A map folder holds ``lanelet2_map.osm`` and the ``map_projector_info.yaml`` that pins its frame.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
+    if not p.is_dir():
+        return p
+    missing = [name for name in (MAP_FILE, PROJECTOR_FILE) if not (p / name).is_file()]
+    if missing:
+        raise MapError(
+            f"the map folder has no {' and no '.join(missing)}",
+            where=str(p),
+            hint=f"put the Lanelet2 map in it as {MAP_FILE} beside its {PROJECTOR_FILE}, or pass the .osm or "
+            ".geojson file",
+        )
+    return p / MAP_FILE
+
+
 def load_map(
     path: str | Path,
     config: Config | None = None,
@@ -41,17 +66,13 @@ def load_map(
     local_crs: str | None = None,
     tolerant: bool | None = None,
 ) -> HDMap:
-    """Load a Lanelet2 OSM or GeoJSON map into its map frame.
+    """Load a Lanelet2 OSM or GeoJSON map, or a map folder (``map_file_of``), into its map frame.
 
     Strict (default): any error-severity problem raises MapError naming the first one and the count.
     Tolerant: what is valid loads and the problems are on ``HDMap.problems``.
     """
     cfg = config or Config.default()
-    p = Path(path)
-    if not p.exists():
-        raise InputNotFoundError(f"map file not found: {p}", hint="check the MAP path")
-    if p.is_dir():
-        raise MapError(f"map path is a folder: {p}", hint="pass the .osm or .geojson file")
+    p = map_file_of(path)
     org = cfg.get("map", "origin") if origin is None else origin
     crs = (cfg.get("map", "local_crs") or None) if local_crs is None else local_crs
     tol = bool(cfg.get("map", "tolerant")) if tolerant is None else tolerant

@@ -4,7 +4,12 @@ Rule, first match wins (documented in docs/formats.md):
 1. ``--origin LAT,LON`` / config ``map.origin``: transverse Mercator at that origin, from lat/lon.
 2. ``map_projector_info.yaml`` beside the map (Autoware): MGRS, TransverseMercator, LocalCartesianUTM or Local.
 3. Nodes carry ``local_x``/``local_y`` and a valid ``mgrs_code`` (or lat/lon that fix the MGRS square): the
-   Autoware MGRS frame, with local coordinates used as they are and checked against lat/lon (0.05 m).
+   Autoware MGRS frame, with local coordinates used as they are and checked against lat/lon (0.05 m), unless
+   the lat/lon show that local_x/local_y are another frame (median disagreement over 1 m):
+   a. a constant offset: UTM minus the UTM of an origin (Autoware's LocalCartesianUTM; CARLA maps use lat/lon
+      0,0), read from lat/lon as that projector reads it;
+   b. otherwise local_x/local_y are an unknown projection: lat/lon as in rule 4, with a warning; where some
+      nodes have only local coordinates no frame fits both and the map is refused (``--origin`` fixes it).
 4. Nodes carry lat/lon: transverse Mercator at the centre of their lat/lon bounding box, rounded to 1e-3 deg
    (the longitude box is the shortest arc, so a map across the antimeridian is centred on it).
 5. Nodes carry only local coordinates: a local frame, georeferenced only with ``--local-crs``.
@@ -23,10 +28,12 @@ from ruamel.yaml.error import YAMLError
 from mapcheck.errors import GeoError, MapError
 from mapcheck.geo import MapFrame, mgrs_square_of, utm_offset_frame
 from mapcheck.hdmap.model import MapProblem
-from mapcheck.hdmap.osm import OsmData
+from mapcheck.hdmap.osm import OsmData, OsmNode
+from mapcheck.typing import FloatArray
 
 PROJECTOR_FILE = "map_projector_info.yaml"
 LOCAL_AGREEMENT_M = 0.05
+MGRS_AGREEMENT_M = 1.0  # median local_x/local_y vs MGRS(lat/lon) disagreement up to which they are MGRS
 
 
 def lon_centre(lons: Any) -> float:
@@ -133,10 +140,108 @@ def _frame_from_projector(info: dict[str, Any], where: str, local_crs: str | Non
     raise MapError(f"unknown projector_type {kind!r}", where=where, hint="use MGRS, TransverseMercator, Local")
 
 
-def choose_frame(
-    osm: OsmData, map_path: Path, origin: str = "", local_crs: str | None = None
+def _bbox_frame(has_latlon: list[OsmNode], map_path: Path) -> MapFrame:
+    """Rule 4: transverse Mercator at the centre of the nodes' lat/lon box, rounded to 0.001 degree."""
+    lats = np.array([float(n.lat) for n in has_latlon])
+    lons = np.array([float(n.lon) for n in has_latlon])
+    lat0 = round(0.5 * (lats.min() + lats.max()), 3)
+    lon0 = round(lon_centre(lons), 3)
+    try:
+        return MapFrame.transverse_mercator(lat0, lon0)
+    except GeoError as exc:
+        raise GeoError(
+            f"the map's nodes centre on latitude {lat0:g}, longitude {lon0:g}, outside the -85..85 latitude "
+            "a transverse Mercator map frame is made for",
+            where=str(map_path),
+            hint="fix the nodes' lat/lon, or " + ORIGIN_HINT,
+        ) from exc
+
+
+def _paired(has_local: list[OsmNode]) -> tuple[FloatArray, FloatArray]:
+    """(N, 2) lon/lat and (N, 2) local_x/local_y of the nodes that carry valid values of both."""
+    rows = []
+    for n in has_local:
+        a, b = _float(n.lat), _float(n.lon)
+        x, y = _float(n.tags.get("local_x")), _float(n.tags.get("local_y"))
+        if a is not None and b is not None and x is not None and y is not None and abs(a) <= 90 and abs(b) <= 180:
+            rows.append((b, a, x, y))
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    ok = np.isfinite(arr).all(axis=1)
+    return arr[ok, :2], arr[ok, 2:]
+
+
+def _utm_origin_frame(mgrs: MapFrame, lonlat: FloatArray, local: FloatArray) -> MapFrame | None:
+    """The LocalCartesianUTM frame in which local_x/local_y agree with lat/lon (a constant offset), or None."""
+    shift = np.median(local - mgrs.from_wgs84(lonlat), axis=0)
+    lon_o, lat_o = mgrs.to_wgs84(-shift.reshape(1, 2))[0]  # where local_x/local_y would be 0, 0
+    if not (math.isfinite(lat_o) and math.isfinite(lon_o) and abs(lat_o) < 84.0):
+        return None
+    lat0, lon0 = round(float(lat_o), 8) + 0.0, round(float((lon_o + 180.0) % 360.0 - 180.0), 8) + 0.0  # no -0.0
+    frame = utm_offset_frame(lat0, lon0)
+    err = np.hypot(*(local - frame.from_wgs84(lonlat)).T)
+    return frame if float(np.median(err)) <= LOCAL_AGREEMENT_M else None
+
+
+def _local_frame(
+    square: str,
+    has_latlon: list[OsmNode],
+    has_local: list[OsmNode],
+    map_path: Path,
+    problems: list[MapProblem] | None,
 ) -> tuple[MapFrame, bool, str]:
-    """The map frame, whether node local_x/local_y are used as map coordinates, and the rule that decided."""
+    """Rule 3: the MGRS frame, unless the lat/lon show that local_x/local_y are another frame (3a, 3b)."""
+    mgrs = MapFrame.mgrs(square)
+    lonlat, local = _paired(has_local)
+    if len(lonlat) < 3 or float(np.ptp(lonlat, axis=0).max()) < 1e-9:  # no lat/lon that can tell: as Autoware
+        return mgrs, True, "mgrs_local"
+    median_m = float(np.median(np.hypot(*(local - mgrs.from_wgs84(lonlat)).T)))
+    if median_m <= MGRS_AGREEMENT_M:
+        return mgrs, True, "mgrs_local"
+    local_only = sum(
+        1
+        for n in has_local
+        if (_float(n.lat) is None or _float(n.lon) is None)
+        and _float(n.tags.get("local_x")) is not None
+        and _float(n.tags.get("local_y")) is not None
+    )
+    utm = _utm_origin_frame(mgrs, lonlat, local)
+    if utm is not None:  # read lat/lon like Autoware's LocalCartesianUTM; local_x/local_y where lat/lon lack
+        return utm, local_only > 0, "utm_origin"
+    what = (
+        f"local_x/local_y are neither MGRS nor UTM offsets of the nodes' lat/lon (median disagreement "
+        f"{median_m:.0f} m, not a constant offset)"
+    )
+    if local_only > 0:
+        raise GeoError(
+            f"{what} and {local_only} node(s) have only local_x/local_y, so no map frame fits both",
+            where=str(map_path),
+            hint="pass --origin LAT,LON (with --tolerant) to read the lat/lon only, or put a "
+            f"{PROJECTOR_FILE} beside the map",
+        )
+    if problems is not None:
+        problems.append(
+            MapProblem(
+                "map.local_coordinates_ignored",
+                "warning",
+                "file",
+                None,
+                f"{what}: the map is read from lat/lon; put a {PROJECTOR_FILE} beside the map to pin a frame",
+            )
+        )
+    return _bbox_frame(has_latlon, map_path), False, "latlon_not_local"
+
+
+def choose_frame(
+    osm: OsmData,
+    map_path: Path,
+    origin: str = "",
+    local_crs: str | None = None,
+    problems: list[MapProblem] | None = None,
+) -> tuple[MapFrame, bool, str]:
+    """The map frame, whether node local_x/local_y are used as map coordinates, and the rule that decided.
+
+    A warning about the choice (local_x/local_y ignored) goes to ``problems`` when given.
+    """
     has_latlon = [n for n in osm.nodes.values() if _float(n.lat) is not None and _float(n.lon) is not None]
     has_local = [n for n in osm.nodes.values() if "local_x" in n.tags and "local_y" in n.tags]
     if origin:
@@ -166,23 +271,11 @@ def choose_frame(
             n0 = has_latlon[0]
             square = mgrs_square_of(float(n0.lat), float(n0.lon))
         if square is not None and has_latlon:
-            return MapFrame.mgrs(square), True, "mgrs_local"
+            return _local_frame(square, has_latlon, has_local, map_path, problems)
         if not has_latlon:
             return MapFrame.local(local_crs), True, "local_only"
     if has_latlon:
-        lats = np.array([float(n.lat) for n in has_latlon])
-        lons = np.array([float(n.lon) for n in has_latlon])
-        lat0 = round(0.5 * (lats.min() + lats.max()), 3)
-        lon0 = round(lon_centre(lons), 3)
-        try:
-            return MapFrame.transverse_mercator(lat0, lon0), False, "bbox_centre"
-        except GeoError as exc:
-            raise GeoError(
-                f"the map's nodes centre on latitude {lat0:g}, longitude {lon0:g}, outside the -85..85 latitude "
-                "a transverse Mercator map frame is made for",
-                where=str(map_path),
-                hint="fix the nodes' lat/lon, or " + ORIGIN_HINT,
-            ) from exc
+        return _bbox_frame(has_latlon, map_path), False, "bbox_centre"
     return MapFrame.local(local_crs), False, "empty"
 
 

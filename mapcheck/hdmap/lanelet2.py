@@ -189,7 +189,7 @@ def load_lanelet2(
     p = Path(path)
     osm = parse_osm(p)
     problems = list(osm.problems)
-    frame, use_local, rule = choose_frame(osm, p, origin, local_crs)
+    frame, use_local, rule = choose_frame(osm, p, origin, local_crs, problems)
     coords = node_coordinates(osm, frame, use_local, problems)
     xy_of: dict[int, FloatArray] = {}
     z_of: dict[int, FloatArray] = {}

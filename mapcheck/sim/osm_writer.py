@@ -113,13 +113,17 @@ def osm_xml(osm: OsmBuilder, frame: MapFrame) -> str:
 
 
 def projector_yaml(frame: MapFrame) -> str:
-    """Autoware's map_projector_info.yaml for a transverse Mercator frame at the frame origin."""
+    """Autoware's map_projector_info.yaml that the readers turn back into ``frame``.
+
+    MGRS, LocalCartesianUTM (a ``utm_offset`` frame) or TransverseMercator at the frame origin; Local without one.
+    """
     if frame.origin_lat is None or frame.origin_lon is None:
         return "projector_type: Local\n"
     if frame.kind == "mgrs" and frame.mgrs_code:
         return f"projector_type: MGRS\nvertical_datum: WGS84\nmgrs_grid: {frame.mgrs_code}\n"
+    kind = "LocalCartesianUTM" if frame.kind == "utm_offset" else "TransverseMercator"
     return (
-        "projector_type: TransverseMercator\n"
+        f"projector_type: {kind}\n"
         "vertical_datum: WGS84\n"
         "map_origin:\n"
         f"  latitude: {frame.origin_lat:.10f}\n"
