@@ -3,7 +3,10 @@
 Per frame, every map stop line inside the reliable field of view (all of it inside the grid and its closest
 point within ``max_range_m`` of the ego) is an *observation* in its range bin. Detections are associated to
 the observed lines with Algorithm 1 (``mapcheck.detect.association``) with a search margin wide enough to catch moved
-lines; a match records the signed perpendicular and along-line offsets and the signed angle. Detections
+lines; a match records the signed perpendicular and along-line offsets and the signed angle. A detection matched to
+one line of a painted line (``mapcheck.detect.painted``: per-lane lines touching end to end, stacked
+near-duplicates) also counts for every other line of it that it covers (>= half its length, within the search
+margin); stacked twins are measured against whichever twin lies nearest the detection. Detections
 left unmatched are kept as candidates for new lines. From the ego's trace (every sweep) it records where the
 ego drove over a map line in the line's direction and its lowest speed over the ``APPROACH_M`` before it.
 Memory grows with observations, not with log length
@@ -21,7 +24,8 @@ import numpy as np
 
 from mapcheck.detect.association import associate
 from mapcheck.detect.bins import BIN_EDGES_M, bin_index, segment_range_m
-from mapcheck.detect.segments import Segment, segments_to_array
+from mapcheck.detect.painted import line_offsets, painted_groups, shared_matches
+from mapcheck.detect.segments import Segment, mean_perp_distance, segments_to_array
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap.model import HDMap
@@ -94,6 +98,7 @@ class Observation:
     angle_deg: float = math.nan  # signed, detection minus map line, in (-90, 90]
     detection: FloatArray | None = None  # (2, 2) map frame
     traffic_stop: bool = False  # a stationary vehicle waited just upstream of the line, facing it
+    via_line_id: int | None = None  # the detection was matched to this line of the same painted line
 
 
 @dataclass
@@ -195,14 +200,20 @@ class EvidenceAccumulator:
 
     def __post_init__(self) -> None:
         self._ids = sorted(self.hdmap.stop_lines)
+        self._index = {sid: k for k, sid in enumerate(self._ids)}
         self._map_segs = np.array(
             [Segment.from_polyline(self.hdmap.stop_lines[i].xy_m).as_array() for i in self._ids]
         ).reshape(-1, 2, 2)
+        self.painted = painted_groups(self._map_segs)  # per-lane and stacked lines that are one painted line
         self._seg_min, self._seg_max = self._map_segs.min(axis=1), self._map_segs.max(axis=1)
         for i in self._ids:
             self.observations.setdefault(i, [])
             self.crossings.setdefault(i, [])
             self.vehicle_crossings.setdefault(i, [])
+
+    def twin_ids(self, sid: int) -> tuple[int, ...]:
+        """Map lines stacked on line ``sid`` as one painted line (drawn twice, about 1 m apart)."""
+        return tuple(self._ids[t] for t in self.painted.twins[self._index[sid]])
 
     def in_view(self, segs_map: FloatArray, map_T_ego: SE2) -> tuple[np.ndarray, FloatArray]:
         """(N,) mask of (N, 2, 2) map-frame segments inside the reliable field of view, and their ranges."""
@@ -232,18 +243,19 @@ class EvidenceAccumulator:
             max_dist_m=self.search_margin_m,
         )
         matched = result.match_of_gt()
+        shared = shared_matches(
+            self._map_segs[vis_idx], det, result, self.painted.label[vis_idx], self.angle_thresh_deg,
+            self.search_margin_m,
+        )
         bins = bin_index(rng[vis_idx], BIN_EDGES_M)
         for k, gi in enumerate(vis_idx):
             sid = self._ids[int(gi)]
             obs = Observation(frame.log, frame.stamp_ns, int(bins[k]), float(rng[gi]))
-            m = matched.get(k)
-            if m is not None:
-                d = det[m.pred_index]
-                obs.matched = True
-                obs.perp_offset_m = m.perp_offset_m
-                obs.along_offset_m = m.along_offset_m
-                obs.angle_deg = signed_angle_deg(self._map_segs[gi], d)
-                obs.detection = d.copy()
+            if k in matched:
+                self._record(obs, int(gi), det[matched[k].pred_index])
+            elif k in shared:
+                self._record(obs, int(gi), shared[k].piece)
+                obs.via_line_id = self._ids[int(vis_idx[shared[k].via_index])]
             obs.traffic_stop = self._traffic_stops(int(gi), frame.stopped_xyh)
             self.observations[sid].append(obs)
         hidden = np.flatnonzero(~visible)
@@ -258,6 +270,19 @@ class EvidenceAccumulator:
                 continue
             seg = frame.detections[j]
             self.candidates.append(Candidate(frame.log, frame.stamp_ns, det[j].copy(), float(seg.score)))
+
+    def _record(self, obs: Observation, k: int, d: FloatArray) -> None:
+        """Fill ``obs`` of map line ``k`` (index into ``_ids``) with the detection ``d`` ((2, 2) map frame).
+
+        Offsets and angle are measured against the line, or against the stacked twin of its painted line
+        that lies nearest the detection: one painted line drawn twice is "here" when the paint is on either.
+        """
+        refs = [k, *self.painted.twins[k]]
+        ref = min(refs, key=lambda r: (float(mean_perp_distance(d[None], self._map_segs[r][None])[0, 0]), r))
+        obs.matched = True
+        obs.perp_offset_m, obs.along_offset_m, _ = line_offsets(self._map_segs[ref], d)
+        obs.angle_deg = signed_angle_deg(self._map_segs[ref], d)
+        obs.detection = d.copy()
 
     def _traffic_stops(self, k: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
         """A stationary vehicle 0.5-10 m upstream of map line ``k`` (index into ``_ids``), heading its way."""

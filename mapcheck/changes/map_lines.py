@@ -26,7 +26,19 @@ def _frames(obs: Sequence[Observation]) -> tuple[tuple[str, ...], int | None, in
 
 
 def line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
-    """The finding about map stop line ``sid`` from its observations (see ``mapcheck.changes.decide``)."""
+    """The finding about map stop line ``sid`` from its observations (see ``mapcheck.changes.decide``).
+
+    A confirmed or moved line that the map draws twice (stacked twins of one painted line) says so in its note.
+    """
+    f = _line_finding(sid, acc, rates, p)
+    twins = acc.twin_ids(sid)
+    if twins and not f.note and f.finding in ("confirmed", "moved"):
+        names = ", ".join(str(t) for t in twins)
+        return replace(f, note=f"the map draws this painted line more than once (also stop line {names})")
+    return f
+
+
+def _line_finding(sid: int, acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionParams) -> Finding:
     sl = acc.hdmap.stop_lines[sid]
     obs = acc.observations[sid]
     logs, first, last = _frames(obs)

@@ -26,7 +26,9 @@ from mapcheck.validate.inputs import expand_logs
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None, help="TOML config.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the JSON here.")
 @click.option("--max-dist", "max_dist_m", type=float, default=None, help="Largest match distance in m (default 2).")
-@click.option("--store", is_flag=True, help="Store the per-bin rates in the checkpoint (validate uses them).")
+@click.option(
+    "--store", is_flag=True, help="Store the one-to-one per-bin rates in the checkpoint (validate uses them)."
+)
 @click.option("--name", default="ours", show_default=True, help="Row name in the printed table.")
 def evaluate_cmd(
     logs: tuple[str, ...],
@@ -38,7 +40,12 @@ def evaluate_cmd(
     store: bool,
     name: str,
 ) -> None:
-    """Evaluate the model on logs whose map is true (simulated worlds, or a trusted map)."""
+    """Evaluate the model on logs whose map is true (simulated worlds, or a trusted map).
+
+    Scores two protocols: painted lines (the headline: per-lane and stacked map lines merged into the line of
+    paint they draw) and the paper's one-to-one (each map line alone; the JSON's top-level "bins", and what
+    --store keeps). See docs/evaluation.md.
+    """
     from mapcheck.evaluation.logs import EVAL_MAX_DIST_M, evaluate_logs, store_rates
     from mapcheck.hdmap import load_map
     from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
@@ -61,6 +68,9 @@ def evaluate_cmd(
     )
     doc = metrics.to_json(model=str(predictor.checkpoint.path), logs=per_log, max_dist_m=max_dist_m or EVAL_MAX_DIST_M)
     click.echo(metrics.format_table(name))
+    from mapcheck.report.channels import echo_missing_channels
+
+    echo_missing_channels(per_log, click.echo)  # "camera: none, markings and semantics empty; ..."
     if json_out:
         write_text_atomic(json_out, json.dumps(doc, indent=1) + "\n")
     if store:

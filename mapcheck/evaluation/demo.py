@@ -33,6 +33,7 @@ class DemoSettings:
     drives: int = 2
     duration_s: float = 60.0
     passes: int = 2
+    from_map: str = ""  # a Lanelet2 map (file or maps/<name> folder): the demo's world is built around it
 
 
 def run_demo(
@@ -45,6 +46,7 @@ def run_demo(
 ) -> tuple[ValidateResult, dict[str, Any]]:
     """Simulate, validate, and score against the truth; returns the validate result and the score."""
     from mapcheck.sim.drive import DriveConfig, simulate_drive
+    from mapcheck.sim.from_map import simulate_world_from_map
     from mapcheck.sim.stale import make_stale_map
     from mapcheck.sim.synth import simulate_world
 
@@ -53,9 +55,14 @@ def run_demo(
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     world_dir = work / "world"
-    world = simulate_world(world_dir, s.seed, s.style, s.size_m, (49.0, 8.4))
+    if s.from_map:
+        world = simulate_world_from_map(s.from_map, world_dir, s.seed, config)
+        what = f"world around {Path(s.from_map).name}"
+    else:
+        world = simulate_world(world_dir, s.seed, s.style, s.size_m, (49.0, 8.4))
+        what = f"town: {s.style}, {s.size_m:.0f} m"
     say(
-        f"town: {s.style}, {s.size_m:.0f} m, {len(world.intersections)} intersections, "
+        f"{what}, {len(world.intersections)} intersections, "
         f"{len(world.stop_lines_truth)} stop lines  ({time.perf_counter() - t0:.1f} s)"
     )
     logs = []
