@@ -31,9 +31,9 @@ def _origin(text: str | None) -> tuple[float, float]:
 @click.option(
     "--from-map",
     "from_map",
-    type=click.Path(dir_okay=False),
+    type=click.Path(),
     default=None,
-    help="Build the world around this Lanelet2 map instead of a synthetic town.",
+    help="Build the world around this Lanelet2 map (a file or a maps/<name> folder) instead of a synthetic town.",
 )
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print facts about the world as JSON.")

@@ -75,6 +75,14 @@ def make_progress(quiet: bool):  # type: ignore[no-untyped-def]
 )
 @click.option("--scheduler", default=None, help="A running Dask scheduler (tcp://HOST:PORT): one task per log.")
 @click.option("--write-fixed-map", is_flag=True, help="Also write fixed_map.osm with the corrections applied.")
+@click.option(
+    "--review",
+    "review_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="A review.json (mapcheck review): rejected findings stay out of the fixed map and --fail-on-change "
+    "(default: the previous report's review.json).",
+)
 @click.option("--fail-on-change", is_flag=True, help="Exit 3 when any moved/missing/new line is found.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def validate_cmd(
@@ -87,6 +95,7 @@ def validate_cmd(
     store: str | None,
     scheduler: str | None,
     write_fixed_map: bool,
+    review_path: str | None,
     fail_on_change: bool,
     quiet: bool,
 ) -> None:
@@ -101,16 +110,17 @@ def validate_cmd(
     # fixed_map.osm into the report folder before it is swapped in (all of the new report, or none of it).
     res = validate(
         expand_logs(logs), map_path, out, model_path, cfg, workers, store, make_progress(quiet),
-        fixed_map=write_fixed_map, scheduler=scheduler,
+        fixed_map=write_fixed_map, scheduler=scheduler, review=review_path,
     )
+    from mapcheck.report.review import changes_left
     from mapcheck.report.summary import log_issue_lines
 
     click.echo(findings_table(res.findings))
     for line in log_issue_lines(res.summary):  # one line per skipped or damaged log
         click.echo(line)
     click.echo(f"report: {(out / 'report.html').resolve()}")
-    # exit codes (docs/reliability.md): 3 = --fail-on-change and a change was found; 4 = some logs were skipped
-    if fail_on_change and any(f.finding in COUNTED for f in res.findings):
+    # exit codes (docs/reliability.md): 3 = --fail-on-change and a change no review rejected; 4 = logs were skipped
+    if fail_on_change and changes_left(res.findings, res.summary) > 0:
         raise click.exceptions.Exit(3)
     if res.summary.get("skipped_logs"):
         raise click.exceptions.Exit(4)
@@ -131,13 +141,16 @@ COMMANDS: list[click.Command] = [validate_cmd]
     help="Where the simulated town, logs and cache go (default <out>/../.demo-work).",
 )
 @click.option("--model", "model_path", type=click.Path(), default=None, help="Checkpoint (default: packaged).")
-def demo_cmd(out_dir: str | None, work_dir: str | None, model_path: str | None) -> None:
+@click.option("--from-map", "from_map", type=click.Path(), default=None,
+              help="Build the demo's world around this Lanelet2 map (a file, or a maps/<name> folder).")
+def demo_cmd(out_dir: str | None, work_dir: str | None, model_path: str | None, from_map: str | None) -> None:
     """Simulate a town, a stale map with known changes and drives; validate; compare with the truth."""
-    from mapcheck.evaluation.demo import run_demo, score_table
+    from mapcheck.evaluation.demo import DemoSettings, run_demo, score_table
 
     out = Path(out_dir) if out_dir else Path("reports") / "demo"
     work = Path(work_dir) if work_dir else out.parent / ".demo-work"
-    res, score = run_demo(out, work, model=model_path, say=click.echo)
+    settings = DemoSettings(from_map=from_map or "")
+    res, score = run_demo(out, work, settings, model=model_path, say=click.echo)
     click.echo(findings_table(res.findings))
     click.echo(score_table(score))
     click.echo(f"report: {(out / 'report.html').resolve()}")

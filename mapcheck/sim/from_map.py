@@ -14,7 +14,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
 from mapcheck.config import Config
-from mapcheck.hdmap import HDMap, load_map
+from mapcheck.hdmap import HDMap, load_map, map_file_of
 from mapcheck.io import write_bytes_atomic, write_text_atomic
 from mapcheck.sim.osm_writer import projector_yaml, stop_lines_geojson
 from mapcheck.sim.real_paint import PAINT_RULES, country_of, paint_groups, street_visibilities, unpainted_ways
@@ -203,7 +203,7 @@ def simulate_world_from_map(
     map_path: str | Path, out_dir: str | Path, seed: int, config: Config | None = None
 ) -> World:
     """Copy MAP into DIR/map.osm (+ projector file), build the world around it and write world.json, map.geojson."""
-    src = Path(map_path)
+    src = map_file_of(map_path)  # a map folder (maps/<name>) holds lanelet2_map.osm and its projector file
     hd = load_map(src, config, tolerant=True)
     world = build_world_from_map(hd, seed)
     d = Path(out_dir)

@@ -23,9 +23,9 @@ from shapely.strtree import STRtree
 from mapcheck.hdmap import HDMap
 from mapcheck.typing import FloatArray
 
-TOUCH_M = 0.6  # end points this close: one line continued
-STACK_M = 1.6  # parallel lines this close (perpendicular offset) that overlap: one painted line
-PARALLEL_DEG = 12.0
+TOUCH_M = 0.5  # end points this close: one line continued (as detect/painted.py)
+STACK_M = 1.5  # parallel lines this close (perpendicular offset) that overlap: one painted line
+PARALLEL_DEG = 10.0
 
 
 @dataclass(frozen=True)
