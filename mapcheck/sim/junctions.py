@@ -112,3 +112,26 @@ def build_junction(rm: RoadMap, jid: int, center_xy: FloatArray) -> None:
         if isinstance(hull, Polygon):
             rm.junction_polys[jid] = np.asarray(hull.exterior.coords, dtype=np.float64)
     del center_xy
+
+
+def feed_exit_lanes(rm: RoadMap, jid: int) -> None:
+    """Give every exit lane without a connector one from the approach lane nearest in index that may turn into it.
+
+    The turn rules of :func:`build_junction` leave an exit lane unfed where, for example, a two-lane one-way street
+    is reached only by single left turns; the realistic style calls this after it.
+    """
+    fed = {lt.right_nodes[-1] for lt in rm.lanes if lt.kind == "connector" and lt.junction == jid}
+    ins = [lt for lt in rm.lanes if lt.ends_at == jid]
+    for dst in [lt for lt in rm.lanes if lt.starts_at == jid and lt.kind == "lane"]:
+        if dst.right_nodes[0] in fed:
+            continue
+        h_out = _heading(0.5 * (dst.left_xy + dst.right_xy), False)
+        cands = [
+            (abs(x.index - dst.index), x.id, x, turn)
+            for x in ins
+            if x.road_id != dst.road_id and (turn := _turn(_heading(0.5 * (x.left_xy + x.right_xy), True), h_out))
+        ]
+        if cands:
+            _, _, src, turn = min(cands, key=lambda c: (c[0], c[1]))
+            _connector(rm, src, dst, turn, jid)
+            fed.add(dst.right_nodes[0])

@@ -14,6 +14,7 @@ import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from shapely import STRtree
 from shapely.geometry import LineString, Point
 
@@ -74,8 +75,7 @@ class LaneGraph:
                     kind = "light"
             for lid in sl.lanelet_ids:
                 if lid in cl and lid not in controls:
-                    line = LineString(cl[lid])
-                    s_loc = float(line.project(Point(*sl.midpoint_m)))
+                    s_loc = _line_s(LineString(cl[lid]), sl.geometry, sl.midpoint_m)
                     controls[lid] = StopControl(lid, sl.id, kind, s_loc, sl.intersection_id or f"sl{sl.id}")
         for imp in hdmap.implicit_stop_lines:
             if imp.lanelet_id in cl and imp.lanelet_id not in controls:
@@ -146,6 +146,20 @@ def _crossings(centerlines: dict[int, FloatArray]) -> dict[int, frozenset[int]]:
         if i != j:
             out.setdefault(ids[i], set()).add(ids[j])
     return {k: frozenset(v) for k, v in out.items()}
+
+
+def _line_s(centre: LineString, line: LineString, mid: FloatArray) -> float:
+    """Arc length along a lanelet centreline of its stop line.
+
+    The projection of the line's midpoint, unless the line crosses the centreline more than 5 cm from there
+    (a line across several lanes, or skewed): then the crossing.
+    """
+    s_mid = float(centre.project(Point(*mid)))
+    hits = shapely.get_coordinates(centre.intersection(line))
+    if not len(hits):
+        return s_mid
+    s_hit = min((float(centre.project(Point(*p))) for p in hits), key=lambda s: abs(s - s_mid))
+    return s_hit if abs(s_hit - s_mid) > 0.05 else s_mid
 
 
 def _heading_end(c: FloatArray) -> float:

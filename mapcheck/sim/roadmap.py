@@ -12,7 +12,7 @@ Conventions (see docs/simulator.md):
 - A controlled junction has one stop line per approach, spanning all lanes of that approach (left bound end of
   the innermost lane to right bound end of the outermost lane) at the approach lanelets' end, on its own nodes;
   a ``traffic_light`` or ``traffic_sign`` regulatory element references it as ``ref_line`` and every approach
-  lanelet references that element.
+  lanelet references that element. (``realistic`` towns place their lines as measured on real maps: realistic.py.)
 """
 
 from __future__ import annotations
@@ -132,23 +132,28 @@ def _arms(net: Network) -> dict[int, list[_Arm]]:
     return arms
 
 
+def _clearance_m(arm: _Arm, jarms: list[_Arm]) -> float:
+    """How far from the junction node the arm's lanes must end to clear the other roads' carriageways."""
+    need = 5.0
+    hw_self = max(_half_widths(arm.road))
+    for other in jarms:
+        if other is arm:
+            continue
+        cos_t = float(np.clip(np.dot(arm.dir_xy, other.dir_xy), -1.0, 1.0))
+        theta = math.acos(cos_t)
+        if theta > math.radians(150):
+            continue
+        hw_o = max(_half_widths(other.road))
+        need = max(need, (hw_o + hw_self * abs(cos_t)) / max(math.sin(theta), 0.3))
+    return need + 1.5
+
+
 def _setbacks(net: Network, arms: dict[int, list[_Arm]], rng: np.random.Generator) -> None:
     for jid, jarms in arms.items():
         if net.junctions[jid].boundary or len(jarms) < 3:
             continue
         for arm in jarms:
-            need = 5.0
-            hw_self = max(_half_widths(arm.road))
-            for other in jarms:
-                if other is arm:
-                    continue
-                cos_t = float(np.clip(np.dot(arm.dir_xy, other.dir_xy), -1.0, 1.0))
-                theta = math.acos(cos_t)
-                if theta > math.radians(150):
-                    continue
-                hw_o = max(_half_widths(other.road))
-                need = max(need, (hw_o + hw_self * abs(cos_t)) / max(math.sin(theta), 0.3))
-            arm.base_m = need + 1.5
+            arm.base_m = _clearance_m(arm, jarms)
             if net.junctions[jid].control != "none" and rng.random() < 0.35:
                 arm.crosswalk_w_m = float(rng.uniform(3.0, 4.0))
             arm.setback_m = arm.base_m + (arm.crosswalk_w_m + 1.5 if arm.crosswalk_w_m else 0.0)

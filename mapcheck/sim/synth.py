@@ -12,6 +12,7 @@ from mapcheck.geo import MapFrame
 from mapcheck.io import write_text_atomic
 from mapcheck.sim.control import build_roadmap
 from mapcheck.sim.osm_writer import OsmBuilder, osm_xml, stop_lines_geojson, write_projector_yaml
+from mapcheck.sim.realistic import build_roadmap_realistic
 from mapcheck.sim.roadmap import RoadMap
 from mapcheck.sim.scenery import (
     MEDIAN_Z_M,
@@ -81,7 +82,7 @@ def generate_world(
     net = build_network(seed, style, size_m)
     _shift(net, -size_m / 2, -size_m / 2)
     rng = np.random.default_rng([seed, 7])
-    rm = build_roadmap(net, rng)
+    rm = build_roadmap_realistic(net, rng) if style == "realistic" else build_roadmap(net, rng)
     frame = MapFrame.transverse_mercator(*origin)
     del frame
     half = size_m / 2

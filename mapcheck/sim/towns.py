@@ -1,4 +1,4 @@
-"""Road-network layouts for synthetic towns of five styles (map frame, metres, x east, y north).
+"""Road-network layouts for synthetic towns of six styles (map frame, metres, x east, y north).
 
 A :class:`Network` is a graph of junctions and roads. Roads carry a dense centerline from junction ``a`` to
 junction ``b`` and their cross-section (lanes per direction, lane width, median, left-turn pockets, parking).
@@ -9,7 +9,9 @@ Styles: ``grid`` (right angles), ``arterial`` (a grid with multi-lane arterials,
 ``irregular`` (a sheared lattice with jittered junctions, some bowed roads and T-junctions), ``curved``
 (an unsheared lattice whose every interior road bows, so roads meet at 60-120 degrees and each approach, and its
 stop line, is turned against the crossing road; four-way crossings kept) and ``suburban`` (an unsheared, unjittered
-lattice of straight roads with about a third of the interior roads dropped, so most junctions are T-junctions).
+lattice of straight roads with about a third of the interior roads dropped, so most junctions are T-junctions) and
+``realistic`` (a jittered lattice with some bowed roads and T-junctions whose road classes, per lattice line, are
+one-way streets, two-lane avenues, some divided, and local roads, with lane widths measured on real maps).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapcheck.errors import InputError
-from mapcheck.sim.styles import STYLES
+from mapcheck.sim.styles import REAL_LANE_W_M, STYLES, inverse_cdf
 from mapcheck.typing import FloatArray
 
 BLOCK_EDGE_M = {
@@ -29,8 +31,11 @@ BLOCK_EDGE_M = {
     "arterial": (100.0, 150.0),
     "curved": (95.0, 140.0),
     "suburban": (70.0, 110.0),
+    "realistic": (80.0, 140.0),
 }
 LANE_W_M = 3.25
+REAL_P_BOW = 0.1  # realistic: share of interior roads bowed, so their approaches meet the crossing road skewed
+REAL_CLASSES = (0.45, 0.15)  # realistic: share of lattice lines that are one-way streets, avenues (rest: local)
 
 
 @dataclass
@@ -169,7 +174,7 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     shear = (
         math.radians(float(rng.uniform(12.0, 22.0)) * float(rng.choice([-1.0, 1.0]))) if style == "irregular" else 0.0
     )
-    jitter = 9.0 if style == "irregular" else 0.0
+    jitter = 9.0 if style == "irregular" else (3.0 if style == "realistic" else 0.0)
     nx, ny = len(xs), len(ys)
     pts = np.zeros((nx, ny, 2))
     for i in range(nx):
@@ -190,6 +195,7 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     lanes_row = {j: int(rng.integers(2, 4)) for j in arterial_rows}
     lanes_col = {i: int(rng.integers(2, 4)) for i in arterial_cols}
     two_lane_rows = {j for j in range(ny) if style == "grid" and rng.random() < 0.2}
+    classes = _road_classes(rng, nx, ny) if style == "realistic" else {}
     for i in range(nx):
         for j in range(ny):
             for di, dj in ((1, 0), (0, 1)):
@@ -214,6 +220,8 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
                     bow = float(rng.uniform(-0.1, 0.1)) * float(np.hypot(*(q - p)))
                 elif style == "curved" and inside[i, j] and inside[i2, j2]:
                     bow = float(rng.uniform(0.04, 0.09) * rng.choice([-1.0, 1.0])) * float(np.hypot(*(q - p)))
+                elif style == "realistic" and inside[i, j] and inside[i2, j2] and rng.random() < REAL_P_BOW:
+                    bow = float(rng.uniform(0.04, 0.1) * rng.choice([-1.0, 1.0])) * float(np.hypot(*(q - p)))
                 road = Road(len(net.roads) + 1, a, b, _bezier(p, q, bow))
                 horizontal = dj == 0
                 if horizontal and j in arterial_rows:
@@ -226,6 +234,9 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
                     road.n_fwd = road.n_bwd = 2
                 if road.kind == "arterial":
                     road.median_m = LANE_W_M
+                if classes:
+                    road.n_fwd, road.n_bwd, road.median_m, road.lane_w_m = classes[(horizontal, j if horizontal else i)]
+                    road.kind = "arterial" if road.n_fwd >= 2 and road.n_bwd >= 2 else "local"
                 if road.kind == "local" and rng.random() < 0.35:
                     road.parking_right = bool(rng.random() < 0.7)
                     road.parking_left = bool(rng.random() < 0.7)
@@ -237,8 +248,13 @@ def build_network(seed: int, style: str, size_m: float = 1000.0) -> Network:
     if style == "suburban":
         _drop_roads(net, rng, 0.35)
         _renumber(net)
+    if style == "realistic":
+        _drop_roads(net, rng, 0.15)
+        _straighten_sharp(net)
+        _renumber(net)
+        _keep_routable(net)
     for r in net.roads:
-        if r.median_m > 0:
+        if r.median_m > 0 and style != "realistic":
             r.pocket_fwd = not net.junctions[r.b].boundary and net.degree(r.b) >= 4
             r.pocket_bwd = not net.junctions[r.a].boundary and net.degree(r.a) >= 4
     assign_control(net, rng)
@@ -309,3 +325,72 @@ def assign_control(net: Network, rng: np.random.Generator) -> None:
             net.junctions[ids[int(rng.integers(len(ids)))]].control = "traffic_sign"
     elif ids:
         net.junctions[ids[0]].control = "traffic_sign"
+
+
+def _road_classes(rng: np.random.Generator, nx: int, ny: int) -> dict[tuple[bool, int], tuple[int, int, float, float]]:
+    """Realistic towns, per lattice line (horizontal, index): lanes forward and backward, median, lane width.
+
+    One-way streets have 1-3 lanes (one direction, drawn per line), avenues 2-3 per direction, half of them
+    divided by a 2.5-5 m median; local roads one lane each way.
+    """
+    out: dict[tuple[bool, int], tuple[int, int, float, float]] = {}
+    for key in [(True, j) for j in range(ny)] + [(False, i) for i in range(nx)]:
+        u, width = float(rng.random()), inverse_cdf(float(rng.random()), REAL_LANE_W_M)
+        if u < REAL_CLASSES[0]:
+            n = 1 if rng.random() < 0.65 else (2 if rng.random() < 0.78 else 3)
+            out[key] = (n, 0, 0.0, width) if rng.random() < 0.5 else (0, n, 0.0, width)
+        elif u < sum(REAL_CLASSES):
+            n = 2 if rng.random() < 0.8 else 3
+            out[key] = (n, n, float(rng.uniform(2.5, 5.0)) if rng.random() < 0.5 else 0.0, width)
+        else:
+            out[key] = (1, 1, 0.0, width)
+    return out
+
+
+def _routable(net: Network) -> bool:
+    """True when no lane is stranded at an interior junction and the interior junctions are strongly connected.
+
+    Stranded: a road's lanes enter (leave) a junction where no other road's lanes leave (enter) it.
+    """
+    ins: dict[int, set[int]] = {}
+    outs: dict[int, set[int]] = {}
+    succ: dict[int, set[int]] = {}
+    pred: dict[int, set[int]] = {}
+    for r in net.roads:
+        for n, u, v in ((r.n_fwd, r.a, r.b), (r.n_bwd, r.b, r.a)):
+            if n:
+                outs.setdefault(u, set()).add(r.id)
+                ins.setdefault(v, set()).add(r.id)
+                succ.setdefault(u, set()).add(v)
+                pred.setdefault(v, set()).add(u)
+    interior = sorted(j for j, jn in net.junctions.items() if not jn.boundary)
+    for j in interior:
+        i_j, o_j = ins.get(j, set()), outs.get(j, set())
+        if any(not (o_j - {r}) for r in i_j) or any(not (i_j - {r}) for r in o_j):
+            return False
+    inner = set(interior)
+    for adj in (succ, pred):
+        seen, stack = {interior[0]}, [interior[0]]
+        while stack:
+            for n in adj.get(stack.pop(), set()) & inner:
+                if n not in seen:
+                    seen.add(n)
+                    stack.append(n)
+        if seen != inner:
+            return False
+    return True
+
+
+def _keep_routable(net: Network) -> None:
+    """Make one-way roads two-way again, in road order, where they would strand a lane or split the town."""
+    one_way = [r for r in net.roads if not (r.n_fwd and r.n_bwd)]
+    wanted = {r.id: (r.n_fwd, r.n_bwd) for r in one_way}
+    for r in one_way:
+        r.n_fwd = r.n_bwd = max(r.n_fwd, r.n_bwd)
+    if not any(not jn.boundary for jn in net.junctions.values()):
+        return
+    for r in one_way:
+        both = r.n_fwd
+        r.n_fwd, r.n_bwd = wanted[r.id]
+        if not _routable(net):
+            r.n_fwd = r.n_bwd = both

@@ -15,6 +15,7 @@ from mapcheck.geo import MapFrame
 from mapcheck.hdmap import load_map
 from mapcheck.sim.control import build_roadmap
 from mapcheck.sim.raster import rasterize
+from mapcheck.sim.realistic import build_roadmap_realistic
 from mapcheck.sim.scene import Material
 from mapcheck.sim.synth import generate_world, simulate_world, write_world
 from mapcheck.sim.towns import STYLES, build_network, min_arm_gap_deg
@@ -95,7 +96,8 @@ def test_lanelet2_library_loads_and_routes(town: tuple[str, Path]) -> None:
 def test_topology_dead_ends_only_at_world_edge() -> None:
     for style in STYLES:
         net = build_network(2, style, SIZE_M)
-        rm = build_roadmap(net, np.random.default_rng(0))
+        builder = build_roadmap_realistic if style == "realistic" else build_roadmap
+        rm = builder(net, np.random.default_rng(0))
         boundary = {j for j, jn in net.junctions.items() if jn.boundary}
         starts = {(lt.left_nodes[0], lt.right_nodes[0]) for lt in rm.lanes if lt.kind != "crosswalk"}
         ends = {(lt.left_nodes[-1], lt.right_nodes[-1]) for lt in rm.lanes if lt.kind != "crosswalk"}
@@ -120,7 +122,9 @@ def _node_xy(path: Path) -> dict[int, np.ndarray]:
 
 
 def test_stop_lines_span_approach_at_lanelet_end(town: tuple[str, Path]) -> None:
-    _, d = town
+    style, d = town
+    if style == "realistic":
+        pytest.skip("realistic lines sit up to 13 m before the lanelet end, skewed: tests/test_realistic_style.py")
     world = load_world(d)
     m = _ll_map(d / "map.osm")
     xy_of = _node_xy(d / "map.osm")
@@ -163,7 +167,8 @@ def test_controls_crosswalks_and_faint_lines(town: tuple[str, Path]) -> None:
         if inter["control"] == "none":
             assert inter["stop_line_ids"] == []
         else:
-            assert len(inter["stop_line_ids"]) == inter["degree"]  # every approach
+            # every approach (realistic: one-way exits have none, split approaches one line per lane)
+            assert len(inter["stop_line_ids"]) == inter["degree"] or (style == "realistic" and inter["stop_line_ids"])
     vis = np.array([s.visibility for s in world.stop_lines_truth])
     assert ((vis >= 0) & (vis <= 1)).all()
     assert (vis < 0.3).sum() == round(0.25 * len(vis))
@@ -174,7 +179,7 @@ def test_controls_crosswalks_and_faint_lines(town: tuple[str, Path]) -> None:
         # the zebra lies just beyond the line: 1-2 m past it, on the far side from the approach
         c = paths[s.crosswalk_lanelet_id]
         dist = LineString(s.xy_m).distance(LineString(c.xy_m))
-        assert 0.9 < dist < 4.0, (style, dist)
+        assert 0.9 < dist < (14.0 if style == "realistic" else 4.0), (style, dist)  # realistic: gaps up to 9.5 m
     if style in ("irregular", "suburban"):
         assert any(i["degree"] == 3 for i in world.intersections)
     if style == "arterial":
@@ -286,14 +291,15 @@ def test_default_size_has_many_intersections(tmp_path: Path) -> None:
 
 
 def test_reader_orients_lanelets_like_lanelet2(town: tuple[str, Path]) -> None:
-    _, d = town
+    style, d = town
+    min_cos = np.cos(np.radians(39.0)) if style == "realistic" else 0.99  # realistic lines skew up to 38 degrees
     world = load_world(d)
     hd = load_map(d / "map.osm")
     for s in world.stop_lines_truth:
         sl = hd.stop_lines[s.id]
         chord = s.xy_m[-1] - s.xy_m[0]  # left end -> right end: travel is this turned left
         travel = np.array([-chord[1], chord[0]]) / np.linalg.norm(chord)
-        assert np.cos(sl.heading_rad - np.arctan2(travel[1], travel[0])) > 0.99, s.id
+        assert np.cos(sl.heading_rad - np.arctan2(travel[1], travel[0])) > min_cos, s.id
         assert set(sl.lanelet_ids) == set(s.lanelet_ids), s.id
 
 
