@@ -39,6 +39,7 @@ _COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "validate": ("mapcheck.commands.validate_cmd",),
     "demo": ("mapcheck.commands.validate_cmd",),
     "store": ("mapcheck.commands.store_cmd",),
+    "review": ("mapcheck.commands.review_cmd",),
 }
 
 

@@ -43,9 +43,16 @@ def finding_properties(f: Finding) -> dict[str, Any]:
     }
 
 
-def finding_feature(f: Finding, frame: MapFrame) -> dict[str, Any]:
-    """One Feature: a moved line is a MultiLineString [where it now is, where the map has it]."""
+def finding_feature(f: Finding, frame: MapFrame, finding_id: str | None = None, review: str | None = None
+                    ) -> dict[str, Any]:
+    """One Feature: a moved line is a MultiLineString [where it now is, where the map has it].
+
+    With ``finding_id`` (the history key reviews name) the properties carry it and the ``review`` (or null).
+    """
     props = finding_properties(f)
+    if finding_id is not None:
+        props["finding_id"] = finding_id
+        props["review"] = review
     if f.finding == "moved" and f.observed_xy_m is not None and f.map_xy_m is not None:
         geom: dict[str, Any] = {
             "type": "MultiLineString",
@@ -60,15 +67,25 @@ def finding_feature(f: Finding, frame: MapFrame) -> dict[str, Any]:
     return {"type": "Feature", "geometry": geom, "properties": props}
 
 
-def changes_feature_collection(findings: Sequence[Finding], frame: MapFrame) -> dict[str, Any]:
-    """All findings, one Feature each."""
-    return {"type": "FeatureCollection", "features": [finding_feature(f, frame) for f in findings]}
+def _ided(findings: Sequence[Finding], ids: Sequence[str] | None, reviews: Sequence[str | None] | None
+          ) -> list[tuple[Finding, str | None, str | None]]:
+    n = len(findings)
+    return list(zip(findings, ids if ids is not None else [None] * n, reviews if reviews is not None else [None] * n,
+                    strict=True))
 
 
-def intersection_feature_collections(findings: Sequence[Finding], frame: MapFrame) -> dict[str, dict[str, Any]]:
+def changes_feature_collection(findings: Sequence[Finding], frame: MapFrame, ids: Sequence[str] | None = None,
+                               reviews: Sequence[str | None] | None = None) -> dict[str, Any]:
+    """All findings, one Feature each (with ``ids``: each one's finding id and review)."""
+    feats = [finding_feature(f, frame, i, r) for f, i, r in _ided(findings, ids, reviews)]
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def intersection_feature_collections(findings: Sequence[Finding], frame: MapFrame, ids: Sequence[str] | None = None,
+                                     reviews: Sequence[str | None] | None = None) -> dict[str, dict[str, Any]]:
     """Per intersection id: its findings, plus separate map/observed LineStrings for moved lines."""
     out: dict[str, dict[str, Any]] = {}
-    for f in findings:
+    for f, i, r in _ided(findings, ids, reviews):
         fc = out.setdefault(f.intersection_id, {"type": "FeatureCollection", "features": []})
-        fc["features"].append(finding_feature(f, frame))
+        fc["features"].append(finding_feature(f, frame, i, r))
     return dict(sorted(out.items()))

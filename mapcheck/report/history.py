@@ -5,7 +5,8 @@ A night is the UTC date of the latest log time among the night's frames. A chang
 confirmed or unobserved again (the map was fixed or the change reverted), and ``regressed`` when a resolved change
 comes back. Map lines are matched by stop-line id; new lines by their centre, within ``NEW_MATCH_M`` of one
 reported before. The record of every change ever reported is carried from report to report (summary.json
-``history``), with ``first_seen``, ``last_seen`` and ``nights_seen``.
+``history``), with ``first_seen``, ``last_seen`` and ``nights_seen``. The key is also the finding id that reviews
+(report/review.py) name.
 """
 
 from __future__ import annotations
@@ -67,14 +68,23 @@ def _key(f: Finding, old_new: Sequence[dict[str, Any]]) -> str:
     return f"new:{cx:.1f},{cy:.1f}"
 
 
+def _old_records(previous: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
+    prev_hist = (previous or {}).get("history") or {}
+    return {str(r["key"]): r for r in prev_hist.get("findings", []) if isinstance(r, dict) and "key" in r}
+
+
+def finding_keys(findings: Sequence[Finding], previous: dict[str, Any] | None) -> list[str]:
+    """Each finding's identity across nights (``line:<id>``, or a new line's ``new:<x>,<y>``), the finding id."""
+    old = _old_records(previous)
+    old_new = [r for r in old.values() if str(r["key"]).startswith("new:") and "centre_m" in r]
+    return [_key(f, old_new) for f in findings]
+
+
 def track(findings: Sequence[Finding], previous: dict[str, Any] | None, night: str) -> dict[str, Any]:
     """summary.json ``history``: every change's record and what changed since the previous report."""
-    prev_hist = (previous or {}).get("history") or {}
-    old = {str(r["key"]): r for r in prev_hist.get("findings", []) if isinstance(r, dict) and "key" in r}
-    old_new = [r for r in old.values() if str(r["key"]).startswith("new:") and "centre_m" in r]
+    old = _old_records(previous)
     records: dict[str, dict[str, Any]] = {}
-    for f in findings:
-        key = _key(f, old_new)
+    for f, key in zip(findings, finding_keys(findings, previous), strict=True):
         rec = old.get(key)
         if f.finding in CHANGES:
             counted = rec is not None and rec.get("last_seen") == night  # a second run of the same night

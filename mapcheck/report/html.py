@@ -1,6 +1,7 @@
 """report.html: one self-contained file (inline SVG, CSS, a little JS, PNGs as data URIs) that works offline.
 
-Every value that comes from a map or a log is escaped with ``html.escape``.
+Every value that comes from a map or a log is escaped with ``html.escape``. The intersection drawings are
+report/drawing.py's, the review controls report/review_html.py's.
 """
 
 from __future__ import annotations
@@ -9,15 +10,18 @@ import base64
 import html
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mapcheck.changes.findings import Finding
 from mapcheck.geo import MapFrame
+from mapcheck.report import review_html
 from mapcheck.report.channels import channels_line
-
-COLORS = {"confirmed": "#2e7d32", "moved": "#ef6c00", "missing": "#c62828", "new": "#1565c0", "unobserved": "#9e9e9e"}
+from mapcheck.report.drawing import COLORS, DrawingContext, Drawn, intersection_svg
+from mapcheck.report.history import CHANGES, finding_keys
+from mapcheck.report.review import Reviews
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em;color:#222}
@@ -28,11 +32,13 @@ th{background:#f3f3f3;cursor:pointer;user-select:none} th:after{content:" \\2195
 .inter{display:inline-block;vertical-align:top;margin:.5em;border:1px solid #ddd;padding:.4em}
 .snap img{max-width:640px;border:1px solid #ccc}
 .legend span{margin-right:1em}
+.rejected td{color:#777}
 """
 
 _JS = """
-document.querySelectorAll('table.sortable th').forEach(function(th, col){
+document.querySelectorAll('table.sortable th').forEach(function(th){
   th.addEventListener('click', function(){
+    var col = th.cellIndex;
     var table = th.closest('table'), body = table.tBodies[0];
     var rows = Array.prototype.slice.call(body.rows);
     var asc = th.getAttribute('data-dir') !== 'asc';
@@ -52,45 +58,6 @@ document.querySelectorAll('table.sortable th').forEach(function(th, col){
 
 def _e(v: Any) -> str:
     return html.escape(str(v), quote=True)
-
-
-def _svg(findings: Sequence[Finding], size_px: int = 320) -> str:
-    """A drawing of one intersection in the map frame (north up): map lines dashed, observed lines solid."""
-    polys = [xy for f in findings for xy in (f.map_xy_m, f.observed_xy_m) if xy is not None]
-    if not polys:
-        return ""
-    allp = np.concatenate(polys)
-    lo, hi = allp.min(axis=0) - 5.0, allp.max(axis=0) + 5.0
-    span = float(max(hi[0] - lo[0], hi[1] - lo[1], 10.0))
-    scale = size_px / span
-
-    def pts(xy: np.ndarray) -> str:
-        return " ".join(f"{(x - lo[0]) * scale:.1f},{size_px - (y - lo[1]) * scale:.1f}" for x, y in xy)
-
-    parts = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{size_px}" height="{size_px}" '
-        f'viewBox="0 0 {size_px} {size_px}" style="background:#fafafa">'
-    ]
-    for f in findings:
-        c = COLORS[f.finding]
-        title = _e(f"{f.finding} {f.stop_line_id if f.stop_line_id is not None else '(new)'}")
-        if f.map_xy_m is not None:
-            dash = ' stroke-dasharray="5,3"' if f.finding in ("moved", "missing") else ""
-            parts.append(
-                f'<polyline points="{pts(f.map_xy_m)}" fill="none" stroke="{c}" stroke-width="3"{dash}>'
-                f"<title>{title} (map)</title></polyline>"
-            )
-        if f.observed_xy_m is not None and f.finding in ("moved", "new"):
-            parts.append(
-                f'<polyline points="{pts(f.observed_xy_m)}" fill="none" stroke="{c}" stroke-width="4">'
-                f"<title>{title} (observed)</title></polyline>"
-            )
-    bar = 10.0 * scale
-    parts.append(
-        f'<line x1="8" y1="{size_px - 8}" x2="{8 + bar:.1f}" y2="{size_px - 8}" stroke="#333" stroke-width="2"/>'
-        f'<text x="8" y="{size_px - 12}" font-size="10">10 m</text></svg>'
-    )
-    return "".join(parts)
 
 
 def _pct(v: Any) -> str:
@@ -146,8 +113,66 @@ def _channels_html(logs: list[dict[str, Any]]) -> str:
     return f'<h2>Channels</h2><ul id="channels">{items}</ul>'
 
 
-_COLUMNS = ("finding", "stop line", "intersection", "offset m", "angle deg", "observations", "detections",
-            "confidence", "logs", "snapshot", "edit")
+_COLUMNS = ("finding", "id", "stop line", "intersection", "offset m", "angle deg", "observations", "detections",
+            "confidence", "logs", "snapshot", "edit", "review")
+
+
+@dataclass(frozen=True)
+class PageReview:
+    """What the page knows of reviews: each finding's id (history key), the decisions and the report's id."""
+
+    ids: Sequence[str] = ()
+    reviews: Reviews = field(default_factory=Reviews)
+    report: str = ""
+
+
+def _row(k: int, f: Finding, fid: str, reviews: Reviews, snapshots: dict[str, bytes], frame: MapFrame | None) -> str:
+    """One findings-table row; changes get the review controls (with an earlier decision's badge and note)."""
+    key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
+    review, status = "", reviews.status(fid, f.finding)
+    if f.finding in CHANGES:
+        badge = f'<span class="badge reviewed" style="background:#555">{_e(status)}</span> ' if status else ""
+        review = badge + review_html.review_cell(fid, f.finding, reviews.decisions[fid].note if status else "")
+    return (
+        f'<tr data-finding-id="{_e(fid)}">'
+        f'<td><span class="badge" style="background:{COLORS[f.finding]}">{_e(f.finding)}</span></td>'
+        f"<td><code>{_e(fid)}</code></td>"
+        f"<td>{_e(f.stop_line_id if f.stop_line_id is not None else '')}</td>"
+        f"<td>{_e(f.intersection_id)}</td>"
+        f'<td data-v="{f.offset_m:.3f}">{f.offset_m:.2f}</td>'
+        f'<td data-v="{f.angle_deg:.2f}">{f.angle_deg:+.1f}</td>'
+        f"<td>{f.observations}</td><td>{f.detections}</td>"
+        f'<td data-v="{f.confidence:.4f}">{f.confidence:.2f}</td>'
+        f"<td>{_e(', '.join(f.logs))}</td>"
+        f"<td>{'<a href=#snap-' + _e(key) + '>frame</a>' if key in snapshots else ''}</td>"
+        f"<td>{_josm_link(f, frame)}</td>"
+        f"<td>{review}</td>"
+        "</tr>"
+    )
+
+
+def _drawings(findings: Sequence[Finding], ids: Sequence[str], statuses: Sequence[str | None],
+              context: DrawingContext | None) -> str:
+    """One drawing per intersection with findings, sorted by intersection id."""
+    by_int: dict[str, list[Drawn]] = {}
+    for f, fid, st in zip(findings, ids, statuses, strict=True):
+        by_int.setdefault(f.intersection_id, []).append(Drawn(f, fid, st))
+    out = []
+    for iid in sorted(by_int):
+        ds = by_int[iid]
+        changed = sum(d.finding.finding in CHANGES for d in ds)
+        out.append(f'<div class="inter" id="int-{_e(iid)}"><b>{_e(iid)}</b> &middot; {len(ds)} lines, {changed} '
+                   f"changed<br>{intersection_svg(iid, ds, context)}</div>")
+    return "".join(out)
+
+
+def _initial_decisions(findings: Sequence[Finding], ids: Sequence[str], reviews: Reviews) -> dict[str, Any]:
+    """The decisions that apply to this report's changes, as review.json holds them (the page starts with them)."""
+    out: dict[str, Any] = {}
+    for f, fid in zip(findings, ids, strict=True):
+        if reviews.status(fid, f.finding) is not None:
+            out[fid] = {**reviews.decisions[fid].as_json(), "finding": f.finding}
+    return out
 
 
 def render_html(
@@ -156,40 +181,23 @@ def render_html(
     snapshots: dict[str, bytes],
     title: str = "mapcheck report",
     frame: MapFrame | None = None,
+    review: PageReview | None = None,
+    context: DrawingContext | None = None,
 ) -> str:
     """The whole page. ``snapshots`` maps a finding key (``"<stop_line_id>"`` or ``"new-<k>"``) to PNG bytes.
 
     With the map's ``frame``, every finding links to JOSM's remote control (``load_and_zoom`` on its place).
+    ``review`` gives the finding ids and earlier decisions (rejected changes are listed apart); ``context`` what
+    the intersection drawings show beside the findings.
     """
     counts = summary["counts"]
-    rows = []
-    for k, f in enumerate(findings):
-        key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
-        rows.append(
-            "<tr>"
-            f'<td><span class="badge" style="background:{COLORS[f.finding]}">{_e(f.finding)}</span></td>'
-            f"<td>{_e(f.stop_line_id if f.stop_line_id is not None else '')}</td>"
-            f"<td>{_e(f.intersection_id)}</td>"
-            f'<td data-v="{f.offset_m:.3f}">{f.offset_m:.2f}</td>'
-            f'<td data-v="{f.angle_deg:.2f}">{f.angle_deg:+.1f}</td>'
-            f"<td>{f.observations}</td><td>{f.detections}</td>"
-            f'<td data-v="{f.confidence:.4f}">{f.confidence:.2f}</td>'
-            f"<td>{_e(', '.join(f.logs))}</td>"
-            f"<td>{'<a href=#snap-' + _e(key) + '>frame</a>' if key in snapshots else ''}</td>"
-            f"<td>{_josm_link(f, frame)}</td>"
-            "</tr>"
-        )
-    by_int: dict[str, list[Finding]] = {}
-    for f in findings:
-        by_int.setdefault(f.intersection_id, []).append(f)
-    drawings = []
-    for iid in sorted(by_int):
-        fs = by_int[iid]
-        changed = sum(f.finding in ("moved", "missing", "new") for f in fs)
-        drawings.append(
-            f'<div class="inter" id="int-{_e(iid)}"><b>{_e(iid)}</b> &middot; {len(fs)} lines, {changed} changed'
-            f"<br>{_svg(fs)}</div>"
-        )
+    rv = review or PageReview()
+    ids = list(rv.ids) if len(rv.ids) == len(findings) else finding_keys(findings, None)
+    statuses = [rv.reviews.status(fid, f.finding) for f, fid in zip(findings, ids, strict=True)]
+    rows: list[str] = []
+    rejected: list[str] = []
+    for k, (f, fid, st) in enumerate(zip(findings, ids, statuses, strict=True)):
+        (rejected if st == "rejected" else rows).append(_row(k, f, fid, rv.reviews, snapshots, frame))
     snaps = []
     for key in sorted(snapshots):
         b64 = base64.b64encode(snapshots[key]).decode("ascii")
@@ -203,9 +211,13 @@ def render_html(
     n_skipped = len(summary.get("skipped_logs", []))
     head = "".join(f"<th>{h}</th>" for h in _COLUMNS)
     meta = json.dumps({"counts": counts}, sort_keys=True)
+    rejected_html = (
+        f'<table class="sortable rejected" id="rejected"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(rejected)}</tbody></table>" if rejected else "<p>none</p>"
+    )
     return (
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
-        f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>"
+        f"<title>{_e(title)}</title><style>{_CSS}{review_html.CSS}</style></head><body>"
         f"<h1>{_e(title)}</h1>"
         f"<p>Map: <code>{_e(inputs.get('map', {}).get('path', ''))}</code> &middot; logs: {len(logs)}"
         f"{f' ({n_skipped} skipped)' if n_skipped else ''} &middot; "
@@ -216,10 +228,13 @@ def render_html(
         f"{_since_html(summary)}"
         f'<h2>Findings</h2><table class="sortable" id="findings"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(rows)}</tbody></table>"
+        f'<h2 id="rejected-by-review">Rejected by review</h2>{rejected_html}'
+        f"{review_html.review_panel(rv.report, _initial_decisions(findings, ids, rv.reviews))}"
+        f'<h2>Intersections</h2><p class="legend">{legend} dashed = map, solid = observed; each drawing is in the map '
+        f"frame, north up</p>{_drawings(findings, ids, statuses, context)}"
         f"{_logs_html(summary)}"
-        f'<h2>Intersections</h2><p class="legend">{legend} dashed = map, solid = observed</p>{"".join(drawings)}'
         f"<h2>Snapshots</h2>{''.join(snaps) or '<p>none</p>'}"
-        f"<script>{_JS}</script></body></html>\n"
+        f"<script>{_JS}{review_html.JS}</script></body></html>\n"
     )
 
 

@@ -24,7 +24,8 @@ from mapcheck.report import ReportInputs, write_report
 from mapcheck.report.channels import channel_presence
 from mapcheck.report.coverage import coverage_collection
 from mapcheck.report.gpkg import GpkgExtras
-from mapcheck.report.history import night_of, previous_report, track
+from mapcheck.report.history import night_of, previous_report
+from mapcheck.report.review import Reviews, gather_reviews, not_rejected, reviewed_history
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
 from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.inputs import LogInput
@@ -127,6 +128,7 @@ def validate(
     fixed_map: bool = False,
     scheduler: str | None = None,
     retries: int = 2,
+    review: str | Path | None = None,
 ) -> ValidateResult:
     """Replay, detect, associate and decide over ``logs``; write the report to ``out_dir`` atomically.
 
@@ -135,7 +137,9 @@ def validate(
     (retried ``retries`` times, then skipped with the reason); else ``workers`` local processes. The report folder
     holds summary.json, changes.geojson, intersections/, report.html, timing.json (run facts: stage times, which
     logs came from the store) and, with ``fixed_map``, fixed_map.osm; all of it is swapped in at once. Unwritable
-    ``out_dir``/``store`` or ``workers`` < 1 raise InputError before any log is processed.
+    ``out_dir``/``store`` or ``workers`` < 1 raise InputError before any log is processed, and so does a bad
+    review file: ``review`` (``--review``) or the review.json of the previous report (report/review.py), whose
+    decisions the report shows and ``fixed_map`` honours (rejected findings are left out).
     """
     from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
     from mapcheck.model.infer import Predictor
@@ -145,6 +149,7 @@ def validate(
     out = Path(out_dir) if out_dir is not None else default_out_dir()
     st = EvidenceStore(store if store is not None else out.parent / "store")
     check_run_args(out, Path(st.root) if st.local else out.parent, workers, map_path if fixed_map else None)
+    reviews = gather_reviews(out, previous_report(out), review)
     hd = hdmap or load_map(map_path, cfg)
     map_sha = file_sha256(Path(map_path))
     model_path = default_checkpoint(model)
@@ -172,7 +177,7 @@ def validate(
         else:
             results.update(process_logs(todo, predictor, model_path, cfg, workers, sink, keys, progress))
         return _decide_and_report(logs, results, screen, hd, (map_path, map_sha), predictor, model_sha, cfg, out,
-                                  fixed_map, todo, t_start)
+                                  fixed_map, todo, t_start, reviews)
     finally:
         sink.close()
 
@@ -190,8 +195,9 @@ def _decide_and_report(
     fixed_map: bool,
     todo: Sequence[LogInput],
     t_start: float,
+    reviews: Reviews | None = None,
 ) -> ValidateResult:
-    """Screen the logs, decide over the kept ones and write the report folder."""
+    """Screen the logs, decide over the kept ones and write the report folder (with the reviews' decisions)."""
     map_path, map_sha = map_id
     ordered = [results[lg] for lg in logs]
     kept = screen.apply(logs, results)  # unreadable, off the map, no frame: skipped; none usable: InputError
@@ -199,16 +205,22 @@ def _decide_and_report(
     rates = _rates(predictor.checkpoint.meta)
     findings = run_decisions(hd, predictor.spec, kept, cfg, rates)
     t_decide = time.perf_counter() - t0
+    reviews = reviews or Reviews()
+    keys, extra = reviewed_history(findings, previous_report(out), night_of(f.stamp_ns for r in kept for f in r.frames),
+                                   reviews)
     info = ReportInputs(
         inputs=_inputs(logs, results, map_path, map_sha, screen, predictor.checkpoint.meta),
         model=_model_doc(predictor.checkpoint.path.name, model_sha, rates),
         config_hash=cfg.digest(),
         snapshots=_decisive_snapshots(findings, kept),
-        extra={"history": track(findings, previous_report(out), night_of(f.stamp_ns for r in kept for f in r.frames))},
+        extra=extra,
         gpkg=GpkgExtras(
             [(r.log, f.stamp_ns, d.as_array()) for r in kept for f in r.frames for d in f.detections],
             {r.log: r.ego_trace[:, 1:3] for r in kept},
         ),
+        finding_ids=tuple(keys),
+        reviews=reviews,
+        hdmap=hd,
     )
 
     coverage = coverage_collection(findings, hd, hd.frame, rates, decision_params(cfg),
@@ -218,7 +230,7 @@ def _decide_and_report(
         write_text_atomic(tmp / "timing.json", json.dumps(_timing(logs, ordered, t_decide, t_start), indent=1) + "\n")
         write_text_atomic(tmp / "coverage.geojson", json.dumps(coverage, indent=1) + "\n")
         if fixed_map:
-            _write_fixed_map(map_path, findings, tmp / "fixed_map.osm", hd)
+            _write_fixed_map(map_path, not_rejected(findings, keys, reviews), tmp / "fixed_map.osm", hd)
 
     summary = write_report(out, findings, hd.frame, info, more)
     return ValidateResult(out, findings, summary, ordered, hd, [lg.name for lg in todo])
