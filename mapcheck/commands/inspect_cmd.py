@@ -18,6 +18,7 @@ def inspect_log(paths: list[str], config: Config) -> dict[str, Any]:
         checks = replay.check()
         out = replay.summary()
         out["checks"] = checks
+        out["cameras"] = replay.camera_summary()
         return out
 
 
@@ -37,6 +38,11 @@ def _text(info: dict[str, Any]) -> str:
         used = f"{c['topic']} [{c['type']}] ({c['how']})" if c["topic"] else f"- ({c['problem']})"
         lines.append(f"  {role:<10} {used}")
     lines.append(f"pose from {info['pose_source']}")
+    if info.get("cameras"):
+        lines.append("cameras")
+        for c in info["cameras"]:
+            lines.append(f"  {c['name']:<10} {c['image_topic']} {c['size']} {c['rate_hz']:.2f} Hz, calibration: "
+                         f"{c['calibration']}" + (f", distortion {c['distortion']}" if c["distortion"] else ""))
     ch = info["checks"]
     if ch.get("frames") or ch.get("skipped"):
         lines.append(f"frames    {ch['frames']} usable, {ch['skipped']} skipped")

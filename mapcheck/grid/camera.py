@@ -63,6 +63,7 @@ class LayerPrep:
     origin_j: int
     value: Float32Array
     seen: BoolArray
+    weight: Float32Array | None = None  # per-cell confidence where the layer had one (images), else None
 
 
 def prepare_ground_layer(layer: GroundLayer, map_T_base: SE3, resolution_m: float) -> LayerPrep | None:
@@ -80,6 +81,7 @@ def prepare_ground_layer(layer: GroundLayer, map_T_base: SE3, resolution_m: floa
     # Only the part the camera saw (a wedge): crop the raster to it and move its origin accordingly.
     r0, r1, c0, c1 = int(rows_seen[0]), int(rows_seen[-1]) + 1, int(cols_seen[0]), int(cols_seen[-1]) + 1
     values, finite = values[r0:r1, c0:c1], finite[r0:r1, c0:c1]
+    weight = None if layer.weight is None else np.asarray(layer.weight, dtype=np.float32)[r0:r1, c0:c1]
     map_T_grid = map_T_grid.compose(SE2(c0 * layer.resolution_m, r0 * layer.resolution_m, 0.0))
     lattice_T_map = WorldGrid(resolution_m, 1).pixel_T_map()  # global cell pixels (centres at integers)
     lay_T_map = _layer_pixel_T_map(layer, map_T_grid)
@@ -92,20 +94,40 @@ def prepare_ground_layer(layer: GroundLayer, map_T_base: SE3, resolution_m: floa
     # Box pixel (x, y) = global cell pixel (u0 + x, v0 + y) -> map -> layer pixel.
     box_T_lattice = np.array([[1.0, 0.0, u0], [0.0, 1.0, v0], [0.0, 0.0, 1.0]])
     m = (lay_T_map @ np.linalg.inv(lattice_T_map) @ box_T_lattice)[:2]
-    dsize = (u1 - u0, v1 - v0)
-    if layer.name == "markings":
-        filled = np.where(finite, values, np.float32(0.0))  # float32 throughout (a 0.0 would make it float64)
-        num = _warp(filled, m, dsize, cv2.INTER_LINEAR)
-        den = _warp(finite.astype(np.float32), m, dsize, cv2.INTER_LINEAR)
-        seen = den > 0.5
-        value = np.where(seen, np.clip(num / np.maximum(den, np.float32(1e-6)), 0.0, 1.0), np.float32(0.0))
-    else:
-        cls = np.where(finite, np.round(values), np.float32(0.0))
-        value = _warp(cls, m, dsize, cv2.INTER_NEAREST)
-        seen = (value >= 1) & (value <= 255)
+    value, seen, wcell = _warp_layer(layer.name, values, finite, weight, m, (u1 - u0, v1 - v0))
     if not seen.any():
         return None
-    return LayerPrep(layer.name, int(layer.stamp_ns), resolution_m, u0, v0, value.astype(np.float32), seen)
+    return LayerPrep(layer.name, int(layer.stamp_ns), resolution_m, u0, v0, value.astype(np.float32), seen, wcell)
+
+
+def _warp_layer(name: str, values: Float32Array, finite: BoolArray, weight: Float32Array | None, m: FloatArray,
+                dsize: tuple[int, int]) -> tuple[AnyArray, AnyArray, Float32Array | None]:
+    """(value, seen, weight or None) of a layer warped by ``m``.
+
+    Markings bilinear, NaN-aware and weighted by the confidence; class ids by nearest neighbour.
+    """
+    wcell = None
+    if name == "markings":
+        filled = np.where(finite, values, np.float32(0.0))  # float32 throughout (a 0.0 would make it float64)
+        den = _warp(finite.astype(np.float32), m, dsize, cv2.INTER_LINEAR)
+        seen = den > 0.5
+        if weight is None:
+            num = _warp(filled, m, dsize, cv2.INTER_LINEAR)
+            value = np.where(seen, np.clip(num / np.maximum(den, np.float32(1e-6)), 0.0, 1.0), np.float32(0.0))
+            return value, seen, None
+        wf = np.where(finite, weight, np.float32(0.0)).astype(np.float32)
+        num = _warp(filled * wf, m, dsize, cv2.INTER_LINEAR)
+        wsum = _warp(wf, m, dsize, cv2.INTER_LINEAR)
+        value = np.where(seen, np.clip(num / np.maximum(wsum, np.float32(1e-6)), 0.0, 1.0), np.float32(0.0))
+        wcell = np.where(seen, wsum / np.maximum(den, np.float32(1e-6)), np.float32(0.0)).astype(np.float32)
+        return value, seen, wcell
+    cls = np.where(finite, np.round(values), np.float32(0.0))
+    value = _warp(cls, m, dsize, cv2.INTER_NEAREST)
+    seen = (value >= 1) & (value <= 255)
+    if weight is not None:
+        wcell = np.asarray(_warp(np.where(finite, weight, np.float32(0.0)).astype(np.float32), m, dsize,
+                                 cv2.INTER_NEAREST), dtype=np.float32)
+    return value, seen, wcell
 
 
 def integrate_ground_layer(
@@ -118,8 +140,12 @@ def integrate_ground_layer(
     g = world.grid
     if prep is None or (prep.name, prep.stamp_ns, prep.resolution_m) != (layer.name, layer.stamp_ns, g.resolution_m):
         prep = prepare_ground_layer(layer, map_T_base, g.resolution_m)
-    if prep is None:
-        return False
+    return prep is not None and integrate_layer_prep(world, prep)
+
+
+def integrate_layer_prep(world: WorldLayers, prep: LayerPrep) -> bool:
+    """Add a layer already warped onto the cell lattice; True when it covered any accumulator cell."""
+    g = world.grid
     # The box's overlap with the accumulator, in accumulator cells and in box cells.
     h, w = prep.value.shape
     u0, v0 = max(0, prep.origin_i - g.origin_i), max(0, prep.origin_j - g.origin_j)
@@ -131,12 +157,13 @@ def integrate_ground_layer(
     if not ok.any():
         return False
     value = prep.value[bv:bv + v1 - v0, bu:bu + u1 - u0]
+    conf = None if prep.weight is None else prep.weight[bv:bv + v1 - v0, bu:bu + u1 - u0]
     if prep.name == "markings":
-        wgt = _weights(world.layers["markings_n"][v0:v1, u0:u1], ok)
+        wgt = _weights(world.layers["markings_n"][v0:v1, u0:u1], ok, conf)
         dst = world.layers["markings"][v0:v1, u0:u1]
         dst += wgt * (value - dst)
         return True
-    wgt = _weights(world.layers["semantics_n"][v0:v1, u0:u1], ok)
+    wgt = _weights(world.layers["semantics_n"][v0:v1, u0:u1], ok, conf)
     keep = np.float32(1.0) - wgt
     for name, k in SEMANTIC_CHANNELS:  # dst <- (1 - w) dst + w [class == k]
         dst = world.layers[name][v0:v1, u0:u1]
@@ -145,9 +172,17 @@ def integrate_ground_layer(
     return True
 
 
-def _weights(count: AnyArray, ok: AnyArray) -> AnyArray:
-    """Bump the counts of the ``ok`` cells (``count`` is a layer view); weights 1 / count there, 0 elsewhere."""
+def _weights(count: AnyArray, ok: AnyArray, conf: AnyArray | None = None) -> AnyArray:
+    """Bump the counts of the ``ok`` cells (``count`` is a layer view); weights 1 / count there, 0 elsewhere.
+
+    With a confidence per cell the count grows by it and the weight is confidence / count (a weighted mean).
+    """
     mask = ok.view(np.uint8)
+    if conf is not None:
+        c = np.where(ok, np.clip(conf, np.float32(0.0), np.float32(1.0)), np.float32(0.0)).astype(np.float32)
+        grown = np.minimum(count + c, np.float32(MEAN_CAP))
+        np.copyto(count, grown, where=ok)
+        return np.where(ok & (grown > 0), c / np.maximum(grown, np.float32(1e-6)), np.float32(0.0)).astype(np.float32)
     bumped = np.minimum(count + np.float32(1.0), np.float32(MEAN_CAP))
     np.copyto(count, bumped, where=ok)
     w = np.zeros(count.shape, np.float32)

@@ -17,12 +17,21 @@ from mapcheck.config import Config
 from mapcheck.errors import InputError
 from mapcheck.geo import SE3
 from mapcheck.grid.accumulator import WorldLayers
-from mapcheck.grid.camera import CAMERA_LAYERS, SEMANTIC_CHANNELS, integrate_ground_layer, prepare_ground_layer
+from mapcheck.grid.camera import (
+    CAMERA_LAYERS,
+    SEMANTIC_CHANNELS,
+    LayerPrep,
+    integrate_ground_layer,
+    integrate_layer_prep,
+    prepare_ground_layer,
+)
+from mapcheck.grid.camera_ground import SweepGround
+from mapcheck.grid.camera_images import ImageParams, image_layers
 from mapcheck.grid.lidar import LIDAR_LAYERS, LidarIntegrator, LidarParams
 from mapcheck.grid.spec import GridSpec, WorldGrid, grid_spec_for
 from mapcheck.grid.tracking import LidarTracker, TrackerParams, cluster_obstacles
 from mapcheck.grid.traffic import TRAFFIC_LAYERS, TrafficHistory, TrafficParams
-from mapcheck.logs.types import SensorFrame, TrackedObjects
+from mapcheck.logs.types import GroundLayer, SensorFrame, TrackedObjects
 from mapcheck.typing import Float32Array
 
 CHANNELS: tuple[str, ...] = (
@@ -91,6 +100,10 @@ class FusionParams:
     tracker: TrackerParams = field(default_factory=TrackerParams)
     recentre_m: float = 12.0
     max_pose_jump_m: float = 20.0
+    camera: ImageParams = field(default_factory=ImageParams)
+    # Camera images feed markings / semantics: "auto" where the frame has no ready-made layer of that name,
+    # "only" always (ready-made layers ignored), "never" not at all.
+    camera_images: str = "auto"
 
     @classmethod
     def from_config(cls, config: Config | None) -> FusionParams:
@@ -152,8 +165,15 @@ class Fuser:
         result = self._lidar.integrate(self.world, frame, frame.prepared.get("lidar"))
         if result.n_used > 0:
             self._valid["lidar"] = True
-        self._count_inputs(frame, result.n_used > 0)
+        preps = frame.prepared.get("images")
+        if preps is None or any(p.resolution_m != self.world.grid.resolution_m for p in preps):
+            preps = self._image_preps(frame)
+        from_images = {p.name for p in preps if integrate_layer_prep(self.world, p)}
+        self._valid["camera"] |= bool(from_images)
+        self._count_inputs(frame, result.n_used > 0, from_images)
         for name, layer in frame.ground.items():
+            if self.params.camera_images == "only":
+                break
             if self._ground_stamps.get(name) == layer.stamp_ns:
                 continue
             self._ground_stamps[name] = layer.stamp_ns
@@ -174,14 +194,15 @@ class Fuser:
                 self._traffic.deposit(self.world, tracks, frame.map_T_base)
                 self.last_tracks = tracks
 
-    def _count_inputs(self, frame: SensorFrame, lidar_used: bool) -> None:
+    def _count_inputs(self, frame: SensorFrame, lidar_used: bool, from_images: set[str]) -> None:
         """Count the frame in ``channel_frames`` for each input it carries (derived tracks are counted in update)."""
         c = self.channel_frames
+        ground = {} if self.params.camera_images == "only" else frame.ground
         c["frames"] += 1
         c["lidar"] += int(lidar_used)
-        c["camera"] += int(bool(frame.ground))
+        c["camera"] += int(bool(ground) or bool(from_images))
         for name in ("markings", "semantics"):
-            c[name] += int(name in frame.ground)
+            c[name] += int(name in ground or name in from_images)
         c["tracks"] += int(frame.tracks is not None)
 
     def prepare_frame(self, frame: SensorFrame) -> SensorFrame:
@@ -196,7 +217,28 @@ class Fuser:
             if self._prepared_stamps.get(name) != layer.stamp_ns:  # a repeated layer is skipped by update
                 self._prepared_stamps[name] = layer.stamp_ns
                 prepared[f"ground:{name}"] = prepare_ground_layer(layer, frame.map_T_base, res)
+        prepared["images"] = self._image_preps(frame)  # LayerPreps only: no GroundLayer to confuse prefetch's cache
         return replace(frame, prepared=prepared)
+
+    def image_layers(self, frame: SensorFrame) -> list[GroundLayer]:
+        """The ground layers of the frame's camera images that feed the accumulator (``camera_images`` policy)."""
+        mode = self.params.camera_images
+        if mode == "never" or not frame.images:
+            return []
+        use = {"markings", "semantics"} if mode == "only" else {"markings", "semantics"} - set(frame.ground)
+        if not use:
+            return []
+        ground = SweepGround.from_frame(frame)
+        out = []
+        for name in sorted(frame.images):
+            layers = image_layers(frame.images[name], ground, self.params.camera, "semantics" in use)
+            out += [g for g in layers if g.name in use]
+        return out
+
+    def _image_preps(self, frame: SensorFrame) -> list[LayerPrep]:
+        res = self.world.grid.resolution_m
+        preps = (prepare_ground_layer(g, frame.map_T_base, res) for g in self.image_layers(frame))
+        return [p for p in preps if p is not None]
 
     def anchor_m(self, map_T_base: SE3) -> np.ndarray:
         """(2,) map x, y the accumulator follows: the centre of the vehicle grid (ahead of the ego)."""

@@ -13,6 +13,7 @@ import numpy as np
 from mapcheck.errors import LogError
 from mapcheck.geo import SE3
 from mapcheck.logs import adapters
+from mapcheck.logs.cameras import CameraFeed
 from mapcheck.logs.issues import ReplayIssue
 from mapcheck.logs.pointcloud import check_layout, decode_pointcloud2
 from mapcheck.logs.posefeed import PoseFeed
@@ -50,6 +51,7 @@ class _Framer:
         self.scale = 0.0
         self.extrinsic_warned = False
         self.static_extrinsics: dict[str, SE3] = {}
+        self.cameras = CameraFeed(replay.roles.cameras, self.issues, replay.base_frame_id) if decode else None
 
     # -- inputs -----------------------------------------------------------------------------------------------
     def lidar(self, src: Any, raw: Any, msgtype: str, log_ns: int, start: int | None, end: int | None) -> None:
@@ -81,6 +83,10 @@ class _Framer:
     def other(self, role: str, msg: Any, msgtype: str, log_ns: int) -> None:
         if role in ("pose", "tf", "tf_static"):
             self.r.pose_step(role, msg, msgtype, log_ns, self.tree, self.feed, self.track)
+            return
+        if role.startswith(("image:", "camera_info:")):
+            if self.cameras is not None:
+                self.cameras.message(role, msg, msgtype, log_ns)
             return
         try:
             if role == "tracks":
@@ -132,6 +138,7 @@ class _Framer:
             self.issues.add(ReplayIssue(str(kind), "warning", f"{why}; sweep skipped", topic=self.lidar_topic,
                                         stamp_ns=p.stamp_ns, skipped_frames=1))
             return None
+        images = self.cameras.take(p.stamp_ns, self.tree, self.track) if self.cameras is not None else {}
         self.track.trim_before(p.stamp_ns)
         sweep: LidarSweep | None = None
         try:
@@ -162,7 +169,7 @@ class _Framer:
         return SensorFrame(
             stamp_ns=p.stamp_ns, sweep=sweep, map_T_base=T, base_T_sensor=base_T_sensor,
             tracks=self._latest(self.tracks, p.stamp_ns), ground=ground, pose_source=self.r.pose_kind,
-            extrinsic_source=ext_src,
+            extrinsic_source=ext_src, images=images,
         )
 
     def ready(self, now_log_ns: int) -> Iterator[SensorFrame]:
@@ -190,7 +197,7 @@ def run_frames(replay: ReplaySource, start_ns: int | None, end_ns: int | None, d
     """The frame loop (see module doc); ``decode=False`` skips cloud decoding (frames carry empty sweeps)."""
     f = _Framer(replay, decode)
     # The check pass (decode=False) times sweeps against poses only: tracks and ground layers are not read.
-    roles = ["lidar", "pose", "tracks", "markings", "semantics"] if decode else ["lidar", "pose"]
+    roles = ["lidar", "pose", "tracks", "markings", "semantics", "cameras"] if decode else ["lidar", "pose"]
     stop_log = None if end_ns is None else end_ns + replay.lookahead_ns + replay.max_gap_ns
     # log time and header stamps can differ (clock offsets): start reading a margin early, never late
     start_log = None if start_ns is None else start_ns - 4 * (replay.lookahead_ns + replay.max_gap_ns)

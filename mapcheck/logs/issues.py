@@ -25,6 +25,10 @@ ISSUE_KINDS: dict[str, str] = {
     "pose_frame": "the pose is given in a frame other than the map frame; it is used as the map frame",
     "gnss_pose": "poses come from GNSS fixes (heading from motion)",
     "crc_mismatch": "an MCAP chunk's records do not match its uncompressed_crc; the chunk's messages are skipped",
+    "camera_info_missing": "a camera has no CameraInfo (or none yet): its images are ignored",
+    "camera_extrinsic_missing": "no base_link -> camera optical frame transform: the camera's images are ignored",
+    "camera_size_mismatch": "a camera's images do not have its CameraInfo's size (nor a scaled one); ignored",
+    "image_decode_error": "a camera image could not be decoded (broken JPEG, unsupported encoding); dropped",
 }
 
 SEVERITIES = ("info", "warning", "error")

@@ -22,6 +22,7 @@ from mapcheck.geo import SE3, MapFrame
 from mapcheck.logs import adapters, framing
 from mapcheck.logs import prefetch as pf
 from mapcheck.logs.autoware_msgs import object_list_kind
+from mapcheck.logs.cameras import camera_facts, stream_roles
 from mapcheck.logs.issues import IssueLog, ReplayIssue
 from mapcheck.logs.pointcloud import decode_pointcloud2
 from mapcheck.logs.posefeed import PoseFeed
@@ -127,6 +128,10 @@ class LogReplay:
         """(role, message, msgtype, log_ns) for the given roles plus tf/tf_static, from ``start_log_ns`` on."""
         topic_role: dict[str, str] = {}
         for role in roles:
+            if role == "cameras":
+                for cam_topic, cam_role in stream_roles(self.roles.cameras).items():
+                    topic_role.setdefault(cam_topic, cam_role)
+                continue
             t = self.roles.topic(role)
             if role == "pose" and self.pose_kind == "tf":
                 continue  # the /tf topic itself carries the pose
@@ -264,6 +269,28 @@ class LogReplay:
             "issues": [i.to_dict() for i in self.issues],
             "issue_counts": {**self._open_issues.summary()["counts"], **self.run_issues.summary()["counts"]},
         }
+
+    def camera_summary(self) -> list[dict[str, Any]]:
+        """Per camera: topics, image count and rate, size and calibration (its first CameraInfo, /tf_static)."""
+        cams = self.roles.cameras
+        want = {c.image_topic for c in cams} | {c.info_topic for c in cams if c.info_topic}
+        if TF_STATIC_TOPIC in self.types and want:
+            want.add(TF_STATIC_TOPIC)
+        tree, first, issues = TfTree(), dict[str, Any](), IssueLog()
+        for log_ns, topic, msgtype, raw, src in merged_messages(self.sources, want, issues):
+            if topic in first and topic != TF_STATIC_TOPIC:
+                continue
+            msg = self.deserialize(src, raw, msgtype, topic, log_ns)
+            if topic == TF_STATIC_TOPIC and msg is not None:
+                for parent, child, stamp, T in adapters.tf_edges(msg, log_ns):
+                    tree.add(parent, child, stamp, T, True)
+                continue
+            first[topic] = (msg, msgtype)
+            if len(first) == len(want - {TF_STATIC_TOPIC}):
+                break
+        dur = self.duration_s
+        return [camera_facts(c, first, tree, self.base_frame_id, self.counts.get(c.image_topic, 0), dur)
+                for c in cams]
 
     # ---- helpers used by framing ---------------------------------------------------------------------------
     def decode_tracks(self, msg: Any, msgtype: str, log_ns: int) -> TrackedObjects:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from mapcheck.config import Config
 from mapcheck.errors import ConfigError, LogError
 from mapcheck.logs.autoware_msgs import OBJECT_LIST_TYPES
+from mapcheck.logs.cameras import CameraTopics, find_cameras
 from mapcheck.logs.msgs import SIM_TOPICS
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -81,6 +82,7 @@ class Roles:
 
     choices: dict[str, RoleChoice] = field(default_factory=dict)
     preset: str = "auto"
+    cameras: tuple[CameraTopics, ...] = ()  # image topics with their CameraInfo (logs/cameras.py)
 
     def topic(self, role: str) -> str | None:
         """The topic of a role, or None."""
@@ -229,4 +231,4 @@ def resolve_roles(types: Mapping[str, str], cfg: Config) -> Roles:
             choices[role] = _auto(role, types, taken)
         if choices[role].topic:
             taken.add(str(choices[role].topic))
-    return Roles(choices, preset)
+    return Roles(choices, preset, find_cameras(types, preset))

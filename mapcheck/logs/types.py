@@ -6,10 +6,13 @@ All stamps are integer nanoseconds of log time. Arrays are numpy; no ROS types l
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mapcheck.geo import SE3
 from mapcheck.typing import Float32Array, FloatArray, Int32Array, IntArray, UInt8Array
+
+if TYPE_CHECKING:
+    from mapcheck.logs.images import CameraImage
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,8 @@ class GroundLayer:
 
     ``values`` (H, W) float32: for ``markings`` paint likelihood 0..1 (NaN = not seen); for ``semantics`` a
     class id (0 unknown, 1 road, 2 sidewalk, 3 grass, 4 other; NaN = not seen). Cell (r, c) has its centre at
-    ``frame_T_grid.apply([(c + 0.5) * res, (r + 0.5) * res, 0])`` in ``frame_id``.
+    ``frame_T_grid.apply([(c + 0.5) * res, (r + 0.5) * res, 0])`` in ``frame_id``. ``weight`` (H, W) 0..1 is the
+    confidence of each cell (None: 1 everywhere, as for the layers read from a log).
     """
 
     stamp_ns: int
@@ -103,6 +107,7 @@ class GroundLayer:
     resolution_m: float
     frame_T_grid: SE3
     values: Float32Array
+    weight: Float32Array | None = None
 
 
 SEMANTIC_CLASSES: tuple[str, ...] = ("unknown", "road", "sidewalk", "grass", "other")
@@ -114,7 +119,9 @@ class SensorFrame:
 
     ``map_T_base`` is the ego pose interpolated to the sweep stamp; ``base_T_sensor`` the lidar extrinsic;
     ``tracks`` the latest tracked objects at or before the stamp (None when the log has none);
-    ``ground`` the latest camera-derived layers by name (empty when the log has none).
+    ``ground`` the latest camera-derived layers by name (empty when the log has none); ``images`` the newest
+    camera image of each camera stamped since the previous frame and at or before this one (each image rides
+    with one frame only).
     """
 
     stamp_ns: int
@@ -128,3 +135,4 @@ class SensorFrame:
     # Work a consumer already did on this frame in the replay process, by consumer (e.g. fusion's "lidar"
     # SweepPrep); empty from the in-process replay, where the consumer does it itself.
     prepared: dict[str, Any] = field(default_factory=dict)
+    images: dict[str, CameraImage] = field(default_factory=dict)

@@ -28,6 +28,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from mapcheck.errors import InputError, LogError
 from mapcheck.geo import SE3
+from mapcheck.logs.images import CAMERA_INFO, COMPRESSED_IMAGE, IMAGE, CameraModel, autoware_camera_topics
 from mapcheck.logs.msgs import CUSTOM_MSGS, SIM_TOPICS, typestore
 from mapcheck.logs.pointcloud import encode_pointcloud2
 from mapcheck.logs.recover import MCAP_MAGIC, mcap_chunk_crc
@@ -155,6 +156,29 @@ class _Builder:
             header=self.header(layer.stamp_ns, layer.frame_id), info=info, data=cells.astype(np.int8).reshape(-1)
         )
 
+    def camera_info(self, stamp_ns: int, frame_id: str, model: CameraModel) -> Any:
+        k = np.asarray(model.k, dtype=np.float64)
+        p = np.zeros((3, 4))
+        p[:, :3] = k
+        names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
+        arrays = (np.asarray(model.d, dtype=np.float64), k.ravel(), np.eye(3).ravel(), p.ravel())
+        roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                         do_rectify=False)
+        return self.t["sensor_msgs/msg/CameraInfo"](
+            header=self.header(stamp_ns, frame_id), height=int(model.height), width=int(model.width),
+            distortion_model=model.distortion, **dict(zip(names, arrays, strict=True)), binning_x=0, binning_y=0,
+            roi=roi)
+
+    def compressed(self, stamp_ns: int, frame_id: str, data: bytes, fmt: str) -> Any:
+        return self.t["sensor_msgs/msg/CompressedImage"](
+            header=self.header(stamp_ns, frame_id), format=fmt, data=np.frombuffer(data, dtype=np.uint8))
+
+    def image(self, stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str) -> Any:
+        h, w = pixels.shape[:2]
+        return self.t["sensor_msgs/msg/Image"](
+            header=self.header(stamp_ns, frame_id), height=int(h), width=int(w), encoding=encoding,
+            is_bigendian=0, step=int(pixels.strides[0]), data=np.ascontiguousarray(pixels).reshape(-1))
+
 
 class LogWriter:
     """Write a drive log; use as a context manager (``with LogWriter(path, "mcap") as w: ...``)."""
@@ -239,6 +263,34 @@ class LogWriter:
     def write_ground(self, layer: GroundLayer) -> None:
         """One OccupancyGrid on the topic of ``layer.name`` (encoding in docs/logs.md)."""
         self._write(layer.name, self._b.grid(layer), layer.stamp_ns)
+
+    def _camera_role(self, kind: str, camera: str, topic: str | None, msgtype: str) -> str:
+        """The writer role of one camera's image or camera_info topic (registered on first use)."""
+        role = f"{kind}:{camera}"
+        if role not in self.topics:
+            image_topic, info_topic = autoware_camera_topics(camera)
+            if msgtype == IMAGE:
+                image_topic = image_topic.removesuffix("/compressed")
+            self.topics[role] = (topic or (info_topic if kind == "camera_info" else image_topic), msgtype)
+        return role
+
+    def write_camera_info(self, camera: str, stamp_ns: int, frame_id: str, model: CameraModel,
+                          topic: str | None = None) -> None:
+        """One sensor_msgs/CameraInfo (K, D, R = I, P = [K | 0]) on ``/sensing/camera/<camera>/camera_info``."""
+        role = self._camera_role("camera_info", camera, topic, CAMERA_INFO)
+        self._write(role, self._b.camera_info(stamp_ns, frame_id, model), stamp_ns)
+
+    def write_compressed_image(self, camera: str, stamp_ns: int, frame_id: str, data: bytes, fmt: str = "jpeg",
+                               topic: str | None = None) -> None:
+        """One sensor_msgs/CompressedImage on ``/sensing/camera/<camera>/image_rect_color/compressed``."""
+        role = self._camera_role("image", camera, topic, COMPRESSED_IMAGE)
+        self._write(role, self._b.compressed(stamp_ns, frame_id, data, fmt), stamp_ns)
+
+    def write_image(self, camera: str, stamp_ns: int, frame_id: str, pixels: np.ndarray, encoding: str = "rgb8",
+                    topic: str | None = None) -> None:
+        """One raw sensor_msgs/Image (pixels already in ``encoding``) on ``.../image_rect_color``."""
+        role = self._camera_role("image", camera, topic, IMAGE)
+        self._write(role, self._b.image(stamp_ns, frame_id, pixels, encoding), stamp_ns)
 
     def close(self) -> None:
         """Finish the log and move it into place."""

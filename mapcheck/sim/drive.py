@@ -24,8 +24,9 @@ from mapcheck.hdmap.model import HDMap
 from mapcheck.logs.types import GnssFix, PoseSample
 from mapcheck.logs.writer import LogWriter
 from mapcheck.sim.camera import Camera, CameraConfig
+from mapcheck.sim.camera_images import CameraRig, CameraRigConfig, rig_config, scene_boxes_now
 from mapcheck.sim.lanes import LaneGraph, LanePath
-from mapcheck.sim.lidar import Lidar, LidarConfig, Obstacles, ground_height
+from mapcheck.sim.lidar import LIDAR_PROFILES, Lidar, LidarConfig, Obstacles, ground_height
 from mapcheck.sim.raster import rasterize
 from mapcheck.sim.route import RoutePlanner
 from mapcheck.sim.scene import Material, Scene
@@ -63,7 +64,12 @@ class DriveConfig:
     track_id_switch: float = 0.005  # per detection
     segment_gap_s: float = 1.0  # log time skipped when the lanes end and a new segment starts
     lidar: LidarConfig | None = None
+    lidar_profile: str | None = None  # a LIDAR_PROFILES name (its sensor seeded with ``seed``); ``lidar`` wins
     camera: CameraConfig | None = None
+    camera_images: str = "none"  # none | front | ring: JPEG images + CameraInfo (mapcheck.sim.camera_images)
+    camera_images_hz: int = 10  # must divide lidar_hz (images are rendered on lidar ticks)
+    camera_rig: CameraRigConfig | None = None  # the full rig (sizes, mounts, quality); wins over camera_images
+    ground_layers: bool = True  # the ready-made BEV layers on /perception/ground/* (mapcheck.sim.camera)
 
     def __post_init__(self) -> None:
         if not 0 < self.duration_s <= 24 * 3600:
@@ -74,13 +80,19 @@ class DriveConfig:
             raise ConfigError(f"--passes must be >= 1, got {self.passes}")
         if self.beams not in (32, 64, 128) and self.lidar is None:
             raise ConfigError(f"--beams must be 32, 64 or 128, got {self.beams}")
+        if self.lidar_profile is not None and self.lidar_profile not in LIDAR_PROFILES:
+            raise ConfigError(f"unknown lidar profile {self.lidar_profile!r}",
+                              hint=f"use one of {', '.join(LIDAR_PROFILES)}")
         for rate in (self.lidar_hz, self.camera_hz):
             if rate <= 0 or self.tick_hz % rate:
                 raise ConfigError(f"sensor rate {rate} Hz must divide tick_hz {self.tick_hz}")
+        rig_config(self.camera_images, self.camera_images_hz, self.camera_rig, self.lidar_hz)  # checks them
 
     @property
     def lidar_config(self) -> LidarConfig:
         """The lidar model in use."""
+        if self.lidar is None and self.lidar_profile is not None:
+            return replace(LIDAR_PROFILES[self.lidar_profile], seed=self.seed)
         return self.lidar or LidarConfig(beams=self.beams)
 
 
@@ -224,6 +236,8 @@ def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConf
     x0, y0, _ = ego.path.pose_at(ego.s_m)
     traffic.populate(np.array([x0, y0]), initial=True)
     lidar, camera = Lidar(cfg.lidar_config), Camera(cfg.camera)
+    rig_cfg = rig_config(cfg.camera_images, cfg.camera_images_hz, cfg.camera_rig, cfg.lidar_hz)
+    rig = CameraRig(rig_cfg, cfg.seed) if rig_cfg is not None else None
     dt = 1.0 / cfg.tick_hz
     loc = _OU(rngs[2], np.array([cfg.loc_noise_m, cfg.loc_noise_m, cfg.loc_noise_yaw_rad]), cfg.loc_noise_tau_s, dt)
     gnss_bias = _OU(rngs[3], np.array([0.6, 0.6]) * cfg.gnss_noise_m, 30.0, 1.0 / cfg.lidar_hz)
@@ -242,6 +256,8 @@ def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConf
     with LogWriter(out, cfg.fmt) as w:
         w.write_static_tf(STAMP0_NS, "base_link", "lidar", lidar.config.base_T_sensor)
         w.write_static_tf(STAMP0_NS, "base_link", "camera", camera.config.base_T_sensor)
+        if rig is not None:
+            rig.write_static(w, STAMP0_NS)
         for k in range(n_ticks + 1):
             t = k * dt
             if ego.path.closed and ego.v_mps < 0.05 and ego.path.length_m - ego.front_s_m < 3.0:
@@ -285,9 +301,12 @@ def drive(hdmap: HDMap, scene: Scene | SceneWindow, out: Path, config: DriveConf
                 lon, lat = hdmap.frame.to_wgs84(xy)[0]
                 w.write_gnss(GnssFix(stamp, float(lat), float(lon), bz + float(sensor_rng.normal(0, 1.0)), 0,
                                      cfg.gnss_noise_m))
-            if k % cam_every == 0:
+            if k % cam_every == 0:  # observed even when not written: the other sensors' noise stays the same
                 for layer in camera.observe(scene_now, static, map_T_base, sensor_rng, stamp, dyn):
-                    w.write_ground(layer)
+                    if cfg.ground_layers:
+                        w.write_ground(layer)
+            if rig is not None and k % (cfg.tick_hz // rig.config.hz) == 0:
+                rig.write(w, stamp, scene_now, map_T_base, scene_boxes_now(scene_now, dyn), ego.v_mps)
             if progress is not None:
                 progress(t)
         counts = dict(w.counts)

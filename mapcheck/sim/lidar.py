@@ -5,7 +5,8 @@ plane refined by fixed-point iteration on the height raster), oriented boxes (sl
 (circle test plus top cap). Only (ray, object) pairs whose azimuth and elevation windows overlap are tested, so
 the cost grows with what the sensor sees, not with the world's size. Point density over range follows from the
 beam geometry alone: ground rings lie at ``h / tan(-elevation)`` and neighbouring columns are ``r * d_azimuth``
-apart.
+apart. ``LidarConfig.realism = "calibrated"`` adds what real sensors do (``mapcheck.sim.lidar_realism``);
+``LIDAR_PROFILES`` names real beam tables with it.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from mapcheck.errors import ConfigError
 from mapcheck.geo import SE3
 from mapcheck.logs.types import LidarSweep
+from mapcheck.sim.lidar_realism import HDL64_DEG, PANDAR128_DEG, REALISM_MODES, VLP32C_DEG, Realism
 from mapcheck.sim.scene import PAINT_REFLECTIVITY, REFLECTIVITY, Material, Scene
 from mapcheck.typing import BoolArray, FloatArray, IntArray
 
@@ -44,12 +46,22 @@ class LidarConfig:
     weak_signal: float = 0.004  # reflectivity * incidence / (r / 50 m)^2 at which half of the returns are lost
     intensity_scale: float = 255.0
     mount_xyz_m: tuple[float, float, float] = (1.0, 0.0, 1.9)  # base_link -> lidar, on the roof
+    elevations_deg: tuple[float, ...] | None = None  # an explicit beam table (ascending, ``beams`` long)
+    realism: str = "ideal"  # "ideal" | "calibrated" (mapcheck.sim.lidar_realism)
+    seed: int = 0  # calibrated: the sensor's per-laser calibration and the drive's paint contrast
+    texture_seed: int = 0  # calibrated: the ground textures (fixed to the map frame)
 
     def __post_init__(self) -> None:
         if self.beams < 2 or self.beams > 256:
             raise ConfigError(f"lidar beams must be 2..256, got {self.beams}", hint="use 32, 64 or 128")
         if not self.elevation_min_deg < self.elevation_max_deg:
             raise ConfigError("lidar elevation_min_deg must be below elevation_max_deg")
+        if self.elevations_deg is not None:
+            e = np.asarray(self.elevations_deg, dtype=np.float64)
+            if e.size != self.beams or not np.all(np.diff(e) > 0) or not np.all(np.abs(e) < 90.0):
+                raise ConfigError(f"lidar elevations_deg must be {self.beams} ascending angles within +-90 deg")
+        if self.realism not in REALISM_MODES:
+            raise ConfigError(f"lidar realism {self.realism!r} is unknown", hint=f"use {' or '.join(REALISM_MODES)}")
         if not 0.01 <= self.azimuth_resolution_deg <= 5.0:
             raise ConfigError(f"lidar azimuth resolution {self.azimuth_resolution_deg} deg is outside 0.01..5")
         if not 0 < self.min_range_m < self.max_range_m:
@@ -63,6 +75,8 @@ class LidarConfig:
     @property
     def elevations_rad(self) -> FloatArray:
         """(beams,) beam elevations, ascending (ring 0 is the lowest beam)."""
+        if self.elevations_deg is not None:
+            return np.radians(np.asarray(self.elevations_deg, dtype=np.float64))
         return np.radians(np.linspace(self.elevation_min_deg, self.elevation_max_deg, self.beams))
 
     @property
@@ -74,6 +88,18 @@ class LidarConfig:
     def base_T_sensor(self) -> SE3:
         """The extrinsic published in /tf_static (base_link -> lidar)."""
         return SE3(np.eye(3), np.array(self.mount_xyz_m, dtype=np.float64))
+
+
+def _profiles() -> dict[str, LidarConfig]:
+    out = {f"even-{b}": LidarConfig(beams=b) for b in (32, 64, 128)}
+    for name, table in (("vlp32c", VLP32C_DEG), ("hdl64", HDL64_DEG), ("pandar128", PANDAR128_DEG)):
+        out[name] = LidarConfig(beams=len(table), elevations_deg=table, realism="calibrated")
+        out[f"{name}-ideal"] = LidarConfig(beams=len(table), elevations_deg=table)
+    return out
+
+
+# even-N: the default model (N beams over -25..+15 deg); vlp32c, hdl64, pandar128: calibrated, with -ideal twins
+LIDAR_PROFILES: dict[str, LidarConfig] = _profiles()
 
 
 @dataclass(frozen=True)
@@ -242,6 +268,8 @@ class Lidar:
 
     def __init__(self, config: LidarConfig | None = None) -> None:
         self.config = config or LidarConfig()
+        cfg = self.config
+        self.realism = Realism(cfg.beams, cfg.seed, cfg.texture_seed) if cfg.realism == "calibrated" else None
 
     @cached_property
     def dirs_sensor(self) -> FloatArray:
@@ -272,24 +300,28 @@ class Lidar:
         mat = np.zeros(n, np.int64)
         # ground: plane through the ground under the sensor, refined on the height raster
         z0 = float(ground_height(scene, o[None, :2])[0][0])
-        dz = dirs[:, 2]
-        down = np.flatnonzero(dz < -1e-4)
-        sink = -dz[down]
-        dx, dy = dirs[down, 0], dirs[down, 1]
-        hgt, wid = scene.material.shape
-        zflat = scene.ground_z_m.ravel()
-        ox, oy = (o[0] - scene.origin_m[0]) / scene.resolution_m, (o[1] - scene.origin_m[1]) / scene.resolution_m
-        tg = (o[2] - z0) / sink
-        for it in range(4):
-            tg = np.minimum(tg, cfg.max_range_m * 2)
-            cols = np.floor(ox + tg * (dx / scene.resolution_m)).astype(np.int64)
-            rows = np.floor(oy + tg * (dy / scene.resolution_m)).astype(np.int64)
-            inside = (rows >= 0) & (rows < hgt) & (cols >= 0) & (cols < wid)
-            flat = np.where(inside, rows * wid + cols, 0)
-            if it == 3:
-                break
-            h = np.where(inside, zflat[flat], z0)
-            tg = np.maximum((o[2] - h) / sink, 0.0)
+        if self.realism is not None:
+            g = self.realism.ground(scene, o, dirs, z0, cfg.max_range_m)
+            down, tg, flat, inside, sink = g.down, g.t, g.flat, g.inside, g.cos_inc
+        else:
+            dz = dirs[:, 2]
+            down = np.flatnonzero(dz < -1e-4)
+            sink = -dz[down]
+            dx, dy = dirs[down, 0], dirs[down, 1]
+            hgt, wid = scene.material.shape
+            zflat = scene.ground_z_m.ravel()
+            ox, oy = (o[0] - scene.origin_m[0]) / scene.resolution_m, (o[1] - scene.origin_m[1]) / scene.resolution_m
+            tg = (o[2] - z0) / sink
+            for it in range(4):
+                tg = np.minimum(tg, cfg.max_range_m * 2)
+                cols = np.floor(ox + tg * (dx / scene.resolution_m)).astype(np.int64)
+                rows = np.floor(oy + tg * (dy / scene.resolution_m)).astype(np.int64)
+                inside = (rows >= 0) & (rows < hgt) & (cols >= 0) & (cols < wid)
+                flat = np.where(inside, rows * wid + cols, 0)
+                if it == 3:
+                    break
+                h = np.where(inside, zflat[flat], z0)
+                tg = np.maximum((o[2] - h) / sink, 0.0)
         gmat = np.where(inside, scene.material.ravel()[flat], 0).astype(np.int64)
         ok = (gmat != Material.NONE) & (tg > cfg.min_range_m)
         t_best[down[ok]] = tg[ok]
@@ -303,6 +335,8 @@ class Lidar:
         n_static = boxes.shape[0]
         if dynamic_boxes is not None and len(dynamic_boxes):
             boxes = np.concatenate([boxes, np.asarray(dynamic_boxes, dtype=np.float64).reshape(-1, 8)])
+        if self.realism is not None:
+            boxes = self.realism.lift_vehicles(boxes)
         elev = cfg.elevations_rad
         box_of_ray = np.full(n, -1, np.int64)
         if boxes.shape[0]:
@@ -330,31 +364,34 @@ class Lidar:
         # returns: range limit, weak-signal loss, random dropout, range noise
         refl = _REFL_TABLE[mat]
         ground_hit = kind == _GROUND
-        refl = np.where(ground_hit, refl + (PAINT_REFLECTIVITY - refl) * paint, refl)
+        if self.realism is None:
+            refl = np.where(ground_hit, refl + (PAINT_REFLECTIVITY - refl) * paint, refl)
+        else:
+            gi = np.flatnonzero(ground_hit)
+            refl[gi] = self.realism.ground_reflectivity(o[:2] + dirs[gi, :2] * t_best[gi, None], refl[gi], paint[gi])
         cos_inc = np.clip(cos_inc, 0.0, 1.0)
         with np.errstate(invalid="ignore"):
             snr = refl * (0.2 + 0.8 * cos_inc) / np.maximum(t_best / 50.0, 0.05) ** 2
         cand = np.flatnonzero((kind >= 0) & (t_best <= cfg.max_range_m))
-        p_keep = (1.0 - cfg.dropout) / (1.0 + (cfg.weak_signal / np.maximum(snr[cand], 1e-12)) ** 3)
-        idx = cand[rng.random(cand.size) < p_keep]
-        rng_m = t_best[idx] + rng.normal(0.0, cfg.range_noise_m, size=(idx.size,))
-        gain = rng.normal(1.0, 0.05, size=(idx.size,))
+        if self.realism is None:
+            p_keep = (1.0 - cfg.dropout) / (1.0 + (cfg.weak_signal / np.maximum(snr[cand], 1e-12)) ** 3)
+            idx = cand[rng.random(cand.size) < p_keep]
+            rng_m = t_best[idx] + rng.normal(0.0, cfg.range_noise_m, size=(idx.size,))
+            gain = rng.normal(1.0, 0.05, size=(idx.size,))
+            # intensity: reflectivity, incidence (Lambert-like with a floor) and a mild range falloff
+            inten = refl[idx] * (0.3 + 0.7 * cos_inc[idx]) * np.exp(-t_best[idx] / 250.0) * gain
+            inten32 = np.clip(inten * cfg.intensity_scale, 0.0, cfg.intensity_scale).astype(np.float32)
+        else:
+            idx, rng_m = self.realism.returns(rng, cand, t_best, snr, cfg.weak_signal)
+            inten32 = self.realism.intensity(rng, refl[idx], cos_inc[idx], t_best[idx], self.rings[idx],
+                                             cfg.intensity_scale)
         pts_sensor = self.dirs_sensor[idx] * rng_m[:, None]
-        # intensity: reflectivity, incidence (Lambert-like with a floor) and a mild range falloff
-        inten = refl[idx] * (0.3 + 0.7 * cos_inc[idx]) * np.exp(-t_best[idx] / 250.0) * gain
-        inten32 = np.clip(inten * cfg.intensity_scale, 0.0, cfg.intensity_scale).astype(np.float32)
         m_dyn = 0 if dynamic_boxes is None else len(dynamic_boxes)
         hits = np.zeros(m_dyn, np.int64)
         if m_dyn:
             dyn = box_of_ray[idx] - n_static
             hits = np.bincount(dyn[dyn >= 0], minlength=m_dyn).astype(np.int64)
         pts_map = o + dirs[idx] * rng_m[:, None]
-        sweep = LidarSweep(
-            stamp_ns=int(stamp_ns),
-            frame_id="lidar",
-            points_sensor=pts_sensor.astype(np.float32),
-            intensity=inten32,
-            ring=self.rings[idx].copy(),
-            intensity_scale=cfg.intensity_scale,
-        )
+        sweep = LidarSweep(stamp_ns=int(stamp_ns), frame_id="lidar", points_sensor=pts_sensor.astype(np.float32),
+                           intensity=inten32, ring=self.rings[idx].copy(), intensity_scale=cfg.intensity_scale)
         return LidarResult(sweep, hits, pts_map, mat[idx])
