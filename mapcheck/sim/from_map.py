@@ -17,7 +17,15 @@ from mapcheck.config import Config
 from mapcheck.hdmap import HDMap, load_map, map_file_of
 from mapcheck.io import write_bytes_atomic, write_text_atomic
 from mapcheck.sim.osm_writer import projector_yaml, stop_lines_geojson
-from mapcheck.sim.real_paint import PAINT_RULES, country_of, paint_groups, street_visibilities, unpainted_ways
+from mapcheck.sim.real_paint import (
+    PAINT_RULES,
+    country_of,
+    crossing_edges,
+    paint_groups,
+    ring_stripe,
+    street_visibilities,
+    unpainted_ways,
+)
 from mapcheck.sim.scenery import (
     SIDEWALK_Z_M,
     place_buildings,
@@ -47,9 +55,12 @@ def _rings(geom: BaseGeometry) -> list[list[FloatArray]]:
     ]
 
 
-def _paint_from_ways(hd: HDMap, crosswalk_bounds: set[int], rng: np.random.Generator) -> list[PaintMark]:
+def _paint_from_ways(
+    hd: HDMap, crosswalk_bounds: set[int], lone: list[int], rng: np.random.Generator
+) -> list[PaintMark]:
     out = []
     blank = unpainted_ways(hd)
+    lone_edges = set(lone)
     for wid in sorted(hd.extra_ways):
         tags, xy = hd.extra_ways[wid]
         kind, sub = tags.get("type", ""), tags.get("subtype", "")
@@ -64,9 +75,14 @@ def _paint_from_ways(hd: HDMap, crosswalk_bounds: set[int], rng: np.random.Gener
                 out.append(PaintMark("dashed", xy, width, vis, DASH_M, wid))
             else:
                 out.append(PaintMark("solid", xy, width, vis, None, wid))
-        elif kind == "pedestrian_marking":
-            if wid not in crosswalk_bounds:  # a stripe of a crossing (Autoware style); bounds: the zebra below
+        elif kind == "pedestrian_marking" and wid not in crosswalk_bounds and wid in lone_edges:
+            stripe = ring_stripe(xy)
+            if stripe is not None:  # a stripe of a crossing drawn as an area (Autoware style)
+                out.append(PaintMark("solid", stripe[0], min(max(stripe[1], 0.3), 1.0), vis, None, wid))
+            elif float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) <= 3.0:  # a stripe drawn as a line
                 out.append(PaintMark("solid", xy, 0.45, vis, None, wid))
+            else:  # an edge without its partner: a dashed crossing border
+                out.append(PaintMark("dashed", xy, 0.2, vis, (0.5, 0.5), wid))
         elif kind == "bike_marking":
             out.append(PaintMark("dashed", xy, LANE_MARK_W_M, vis, (1.0, 1.0), wid))
     return out
@@ -97,12 +113,18 @@ def build_world_from_map(hd: HDMap, seed: int) -> World:
     crosswalk_bounds: set[int] = set()
     for i in cross_ids:
         crosswalk_bounds |= {hd.lanelets[i].left_id, hd.lanelets[i].right_id}
-    paint = _paint_from_ways(hd, crosswalk_bounds, rng)
-    stripe_mids = [
-        xy.mean(axis=0)
-        for w, (tags, xy) in hd.extra_ways.items()
-        if tags.get("type") == "pedestrian_marking" and w not in crosswalk_bounds and len(xy)
+    edges = [
+        (w, xy)
+        for w, (tags, xy) in sorted(hd.extra_ways.items())
+        if tags.get("type") == "pedestrian_marking" and w not in crosswalk_bounds and len(xy) >= 2
     ]
+    crossings, lone = crossing_edges(edges)  # a crossing drawn as its two edges is one zebra between them
+    paint = _paint_from_ways(hd, crosswalk_bounds, lone, rng)
+    for cr in crossings:
+        paint.append(
+            PaintMark("zebra", cr.xy_m, cr.width_m, float(rng.uniform(0.5, 1.0)), rule.zebra_m, cr.edge_ids[0])
+        )
+    stripe_mids = [xy.mean(axis=0) for w, xy in edges]
     paths = []
     for i in cross_ids:
         lt = hd.lanelets[i]

@@ -156,3 +156,60 @@ def unpainted_ways(hd: HDMap) -> set[int]:
         for w in (lt.left_id, lt.right_id):
             users.setdefault(w, set()).add(lid)
     return {w for w, lids in users.items() if lids and lids <= inside}
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """A zebra between two edge ways of a crossing: centre line across the road and its width along the road."""
+
+    edge_ids: tuple[int, int]
+    xy_m: FloatArray  # (2, 2) walking direction, from one kerb to the other
+    width_m: float
+
+
+def crossing_edges(ways: list[tuple[int, FloatArray]]) -> tuple[list[Crossing], list[int]]:
+    """Pair a map's pedestrian_marking ways into crossings (two parallel edges 1.5-8 m apart that overlap).
+
+    Maps drawn in JOSM or Vector Map Builder give a crossing as its two edge lines; painted alone, each edge
+    would look like a stop line across the lane. Returns the crossings (nearest partners first) and the ids
+    left unpaired.
+    """
+    chords = [(wid, np.asarray(xy, dtype=np.float64)[[0, -1]]) for wid, xy in ways if len(xy) >= 2]
+    cands: list[tuple[float, int, int]] = []
+    for i, (_, a) in enumerate(chords):
+        d = _direction(a)
+        n = np.array([-d[1], d[0]])
+        for j in range(i + 1, len(chords)):
+            b = chords[j][1]
+            if not _parallel(a, b):
+                continue
+            off = abs(float(np.dot(0.5 * (b[0] + b[1]) - 0.5 * (a[0] + a[1]), n)))
+            sa = sorted(float(np.dot(p, d)) for p in a)
+            sb = sorted(float(np.dot(p, d)) for p in b)
+            overlap = min(sa[1], sb[1]) - max(sa[0], sb[0])
+            if 1.5 <= off <= 8.0 and overlap >= 0.5 * min(sa[1] - sa[0], sb[1] - sb[0]):
+                cands.append((off, i, j))
+    used: set[int] = set()
+    out = []
+    for off, i, j in sorted(cands):
+        if i in used or j in used:
+            continue
+        used |= {i, j}
+        a, b = chords[i][1], chords[j][1]
+        if float(np.dot(_direction(a), _direction(b))) < 0:
+            b = b[::-1]
+        out.append(Crossing((chords[i][0], chords[j][0]), 0.5 * (a + b), off))
+    return out, [chords[k][0] for k in range(len(chords)) if k not in used]
+
+
+def ring_stripe(xy_m: FloatArray) -> tuple[FloatArray, float] | None:
+    """A closed pedestrian_marking ring (one zebra stripe as an area) as its centre line and width, else None."""
+    xy = np.asarray(xy_m, dtype=np.float64)
+    if len(xy) < 4 or float(np.hypot(*(xy[-1] - xy[0]))) > 0.1:
+        return None
+    xy = xy[:-1]  # the closing vertex repeats the first
+    c = xy.mean(axis=0)
+    _, _, vt = np.linalg.svd(xy - c, full_matrices=False)
+    along, across = (xy - c) @ vt[0], (xy - c) @ vt[1]
+    line = np.array([c + along.min() * vt[0], c + along.max() * vt[0]])
+    return line, float(across.max() - across.min())

@@ -15,8 +15,10 @@ from mapcheck.sim.from_map import build_world_from_map
 from mapcheck.sim.real_paint import (
     PAINT_RULES,
     country_of,
+    crossing_edges,
     junction_lanelets,
     paint_groups,
+    ring_stripe,
     stacked,
     street_visibilities,
     touching,
@@ -109,3 +111,21 @@ def test_dataset_labels_only_what_the_world_paints(town: Path, tmp_path: Path) -
     assert len(lines) == len(ids) - 1
     with pytest.raises(InputError, match="paints none"):
         label_lines(hd, painted={-5})
+
+
+def test_crossing_edges_pair_into_one_zebra() -> None:
+    edges = [(1, _line(0, 0, 0, 10)), (2, _line(4, 0.5, 4, 9.5)), (3, _line(40, 0, 40, 8)), (4, _line(0, 20, 10, 20))]
+    crossings, lone = crossing_edges(edges)
+    assert len(crossings) == 1 and crossings[0].edge_ids == (1, 2)
+    assert abs(crossings[0].width_m - 4.0) < 1e-9
+    assert np.allclose(crossings[0].xy_m[:, 0], 2.0)  # midway between the edges, across the road
+    assert lone == [3, 4]
+
+
+def test_a_stripe_drawn_as_an_area_is_painted_as_one_bar() -> None:
+    ring = np.array([[0, 0], [6, 0], [6, 0.45], [0, 0.45], [0, 0]], dtype=np.float64)
+    stripe = ring_stripe(ring)
+    assert stripe is not None
+    line, width = stripe
+    assert abs(width - 0.45) < 1e-9 and abs(float(np.hypot(*(line[1] - line[0]))) - 6.0) < 1e-9
+    assert ring_stripe(_line(0, 0, 5, 0)) is None  # an open line is not an area
