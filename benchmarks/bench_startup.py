@@ -7,8 +7,10 @@ Cases: `mapcheck --help`; `mapcheck map info` of the fzi Lanelet2 map beside Lan
 log. The map defaults to fzi_mapping_example.osm in ../shared/realdata/maps (or $MAPCHECK_REALDATA/maps); the
 origin is read from a map_projector_info.yaml beside the map, else it is the map's first node. The log is
 simulated once into build/bench_startup/ (`simulate world --seed 5 --style grid`, `simulate drive --duration 60
---seed 1`) and reused. Each case runs once untimed first (byte-code and file caches), then --runs times, the
-cases interleaved round by round so that a busy machine slows them all alike. Prints figures; asserts nothing.
+--seed 1`) and reused. Each case runs once untimed first (byte-code and file caches; the cases run without
+PYTHONDONTWRITEBYTECODE, so that this run writes the byte-code an installed package has), then --runs times, the
+cases interleaved round by round so that a busy machine slows them all alike. Prints the medians, the map-info
+ratio (of the medians, and the median of the rounds' ratios) and the load average; asserts nothing.
 """
 
 from __future__ import annotations
@@ -85,9 +87,12 @@ def ensure_log(log: Path, mc: list[str]) -> Path:
     return log
 
 
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def wall_s(argv: list[str]) -> float:
     t0 = time.perf_counter()
-    res = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    res = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT, env=ENV)
     dt = time.perf_counter() - t0
     if res.returncode != 0:
         raise SystemExit(f"failed ({res.returncode}): {' '.join(argv)}\n{res.stderr.decode(errors='replace')}")
@@ -121,6 +126,7 @@ def main() -> None:
         cases[L2_CASE] = [sys.executable, "-c", LANELET2, str(map_path), str(lat), str(lon)]
     cases["mapcheck inspect LOG (60 s)"] = [*mc, "inspect", str(log)]
 
+    load_before = os.getloadavg()
     for argv in cases.values():  # untimed: byte-code compiled, files in the page cache
         wall_s(argv)
     times: dict[str, list[float]] = {k: [] for k in cases}
@@ -130,7 +136,9 @@ def main() -> None:
     med = {k: statistics.median(v) for k, v in times.items()}
 
     print(f"map {map_path.name} (origin {lat:.6f}, {lon:.6f}); log {log.name} ({log.stat().st_size / 1e6:.0f} MB)")
-    print(f"median wall time of whole processes over {args.runs} interleaved runs ({os.cpu_count()} CPUs):")
+    load = ", ".join(f"{a:.1f} -> {b:.1f}" for a, b in zip(load_before, os.getloadavg(), strict=True))
+    print(f"median wall time of whole processes over {args.runs} interleaved runs ({os.cpu_count()} CPUs; "
+          f"load average 1/5/15 min before -> after: {load}):")
     targets = {
         "mapcheck --help": f"target <= {TARGET_HELP_S:.1f} s",
         "mapcheck inspect LOG (60 s)": f"target <= {TARGET_INSPECT_S:.1f} s",
@@ -141,7 +149,9 @@ def main() -> None:
     l2 = med.get(L2_CASE)
     if l2:
         ratio = med["mapcheck map info MAP"] / l2
-        print(f"  ratio map info / lanelet2 loader: {ratio:.2f}x  (target <= {TARGET_MAP_RATIO:.0f}x)")
+        paired = statistics.median(a / b for a, b in zip(times["mapcheck map info MAP"], times[L2_CASE], strict=True))
+        print(f"  ratio map info / lanelet2 loader: {ratio:.2f}x, median of the rounds' ratios {paired:.2f}x  "
+              f"(target <= {TARGET_MAP_RATIO:.0f}x)")
     else:
         print("  lanelet2 is not importable here: no ratio")
 

@@ -9,12 +9,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyproj
 
 from mapcheck.errors import GeoError
 from mapcheck.typing import FloatArray
+
+if TYPE_CHECKING:
+    import pyproj
 
 _MGRS_LETTERS = "ABCDEFGHJKLMNPQRSTUVWXYZ"  # no I, no O
 _MGRS_ROW_LETTERS = "ABCDEFGHJKLMNPQRSTUV"  # 20 row letters
@@ -26,6 +29,30 @@ def _tmerc(lat_deg: float, lon_deg: float) -> str:
         f"+proj=tmerc +lat_0={lat_deg:.9f} +lon_0={lon_deg:.9f} +k=1 +x_0=0 +y_0=0 "
         "+ellps=WGS84 +towgs84=0,0,0 +units=m +no_defs +type=crs"
     )
+
+
+# _tmerc's projection without pyproj: Krüger's series in n to n^6 (Karney 2011, eqs. 7-11, 35; the series PROJ
+# evaluates) on WGS84; alpha_j (Karney's eq. 35 at WGS84's n) and the rectifying radius A are checked in the tests.
+_E, _RECT_RADIUS_M = 0.08181919084262149, 6367449.145823415
+_ALPHA = (8.377318206244698e-04, 7.608527773572307e-07, 1.1976455033294527e-09, 2.4291706072013587e-12,
+          5.711757677865804e-15, 1.4911177312583895e-17)
+_FAST_MAX_LAT_RAD, _FAST_MAX_DLON_RAD = math.radians(85.0), math.radians(10.0)  # beyond either: pyproj
+
+
+def _tmerc_fwd(lonlat: FloatArray, frame: MapFrame) -> FloatArray | None:
+    """(N, 2) x, y of (N, 2) lon, lat in a transverse_mercator() frame; None for another CRS or outside the domain."""
+    if frame.origin_lat is None or frame.origin_lon is None or frame.crs != _tmerc(frame.origin_lat, frame.origin_lon):
+        return None
+    # As PROJ: the origin's digits in the CRS; radians first, then the central meridian off. The last row: the origin.
+    lam = np.append(np.radians(lonlat[:, 0]) - math.radians(float(f"{frame.origin_lon:.9f}")), 0.0)
+    phi = np.radians(np.append(lonlat[:, 1], float(f"{frame.origin_lat:.9f}")))
+    if not ((np.abs(phi) <= _FAST_MAX_LAT_RAD).all() and (np.abs(lam) <= _FAST_MAX_DLON_RAD).all()):  # NaN: False
+        return None
+    sig = np.sinh(_E * np.arctanh(_E * np.sin(phi)))
+    taup = np.tan(phi) * np.hypot(1.0, sig) - sig / np.cos(phi)  # tangent of the conformal latitude
+    zeta = np.arctan2(taup, np.cos(lam)) + 1j * np.arcsinh(np.sin(lam) / np.hypot(taup, np.cos(lam)))  # xi' + i eta'
+    zeta = zeta + np.asarray(_ALPHA) @ np.sin(np.arange(2.0, 13.0, 2.0)[:, None] * zeta)  # sum_j alpha_j sin(2j zeta')
+    return np.column_stack([_RECT_RADIUS_M * zeta.imag[:-1], _RECT_RADIUS_M * (zeta.real[:-1] - zeta.real[-1])])
 
 
 def mgrs_square_origin(code: str) -> tuple[int, bool, float, float]:
@@ -46,6 +73,7 @@ def mgrs_square_origin(code: str) -> tuple[int, bool, float, float]:
     row_idx = (_MGRS_ROW_LETTERS.index(row) - (5 if zone % 2 == 0 else 0)) % 20
     north = band >= "N"
     band_lat = -80.0 + 8.0 * _MGRS_BANDS.index(band)
+    import pyproj
     utm = pyproj.Transformer.from_crs("EPSG:4326", _utm_crs(zone, north), always_xy=True)
     lon_mid = -180.0 + 6.0 * zone - 3.0
     _, band_min_n = utm.transform(lon_mid, band_lat)
@@ -95,6 +123,7 @@ class MapFrame:
     def local(cls, crs: str | None = None) -> MapFrame:
         """A local frame; georeferenced only when a CRS (``--local-crs``) is given."""
         if crs is not None:
+            import pyproj
             try:
                 pyproj.CRS.from_user_input(crs)
             except pyproj.exceptions.CRSError as exc:
@@ -114,6 +143,7 @@ class MapFrame:
             )
         t = self._cache.get(direction)
         if t is None:
+            import pyproj
             if direction == "fwd":
                 t = pyproj.Transformer.from_crs("EPSG:4326", self.crs, always_xy=True)
             else:
@@ -124,6 +154,9 @@ class MapFrame:
     def from_wgs84(self, lonlat: FloatArray) -> FloatArray:
         """(N, 2) lon, lat in degrees -> (N, 2) map x, y in metres."""
         ll = np.asarray(lonlat, dtype=np.float64).reshape(-1, 2)
+        fast = _tmerc_fwd(ll, self)  # a transverse_mercator() frame: in numpy, without importing pyproj
+        if fast is not None:
+            return fast
         x, y = self._transformer("fwd").transform(ll[:, 0], ll[:, 1])
         return np.column_stack([x, y]).astype(np.float64)
 
@@ -337,6 +370,7 @@ def mgrs_square_of(lat_deg: float, lon_deg: float) -> str:
     zone = int((lon_deg + 180.0) // 6.0) % 60 + 1
     band = _MGRS_BANDS[min(int((lat_deg + 80.0) // 8.0), len(_MGRS_BANDS) - 1)]
     north = lat_deg >= 0
+    import pyproj
     utm = pyproj.Transformer.from_crs("EPSG:4326", _utm_crs(zone, north), always_xy=True)
     e, n = utm.transform(lon_deg, lat_deg)
     col = _MGRS_LETTERS[8 * ((zone - 1) % 3) + int(e // 100_000) - 1]
@@ -348,6 +382,7 @@ def utm_offset_frame(lat_deg: float, lon_deg: float) -> MapFrame:
     """Autoware's LocalCartesianUTM: UTM coordinates minus those of the origin."""
     zone = int((lon_deg + 180.0) // 6.0) % 60 + 1
     north = lat_deg >= 0
+    import pyproj
     e, n = pyproj.Transformer.from_crs("EPSG:4326", _utm_crs(zone, north), always_xy=True).transform(lon_deg, lat_deg)
     return MapFrame(crs=_utm_shifted(zone, north, e, n), origin_lat=lat_deg, origin_lon=lon_deg, kind="utm_offset")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,8 @@ print(json.dumps({"code": code, "modules": sorted(sys.modules)}))
 
 NEVER_AT_START = ("torch", "scipy.optimize", "cv2")  # no command that does not need them may import these
 NOT_AT_HELP = (*NEVER_AT_START, "scipy", "rosbags", "geopandas", "shapely", "pyproj", "mcap")
+# A lat/lon map is read in a transverse Mercator frame, projected in numpy; its geometry is hdmap/planar.py's.
+NOT_AT_LATLON_MAP_INFO = ("torch", "scipy", "cv2", "pyproj", "shapely", "geopandas", "ruamel")
 
 
 def _modules_after(argv: list[str]) -> tuple[int, set[str]]:
@@ -67,14 +70,33 @@ def test_commands_of_the_cli_module_import_no_command_module(argv: list[str]) ->
     assert not loaded, f"`mapcheck {' '.join(argv)}` imported {loaded}"
 
 
+@pytest.mark.parametrize("fmt", ["osm", "geojson"])
 @pytest.mark.parametrize("as_json", [False, True])
-def test_map_info_imports_no_torch_scipy_optimize_or_cv2(tmp_path: Path, as_json: bool) -> None:
+def test_map_info_of_a_latlon_map_imports_no_torch_scipy_cv2_pyproj_or_shapely(
+    tmp_path: Path, as_json: bool, fmt: str
+) -> None:
     b = OsmBuilder()
     crossing(b)
-    path = b.write(tmp_path / "crossing.osm")
+    path = b.write(tmp_path / "crossing.osm")  # lat/lon only, no projector file: the bbox-centre frame
+    if fmt == "geojson":
+        from mapcheck.hdmap import load_map, write_geojson
+
+        write_geojson(load_map(path), tmp_path / "crossing.geojson")
+        path = tmp_path / "crossing.geojson"
     code, modules = _modules_after(["map", "info", str(path), *(["--json"] if as_json else [])])
     assert code == 0
-    assert "mapcheck.hdmap.lanelet2" in modules  # the map was really loaded
+    assert f"mapcheck.hdmap.{'lanelet2' if fmt == 'osm' else 'geojson'}" in modules  # the map was really loaded
+    loaded = _loaded(modules, NOT_AT_LATLON_MAP_INFO)
+    assert not loaded, f"`mapcheck map info` of a lat/lon map imported {loaded}"
+
+
+def test_map_info_of_an_mgrs_map_imports_no_torch_scipy_or_cv2(tmp_path: Path) -> None:
+    b = OsmBuilder()
+    crossing(b)
+    path = b.write(tmp_path / "crossing.osm", local=True, mgrs="54SVE")  # pyproj is this frame's projection
+    code, modules = _modules_after(["map", "info", str(path)])
+    assert code == 0
+    assert "mapcheck.hdmap.lanelet2" in modules and "pyproj" in modules
     assert not _loaded(modules, NEVER_AT_START), f"`mapcheck map info` imported {_loaded(modules, NEVER_AT_START)}"
 
 
@@ -113,3 +135,16 @@ def test_the_cli_table_names_every_command_of_every_command_module() -> None:
     for name in _COMMAND_MODULES:
         command = cli.get_command(ctx, name)
         assert command is not None and command.name == name
+
+
+def test_map_commands_load_numpy_with_one_blas_thread_and_leave_the_environment() -> None:
+    code = (
+        "import os, sys; from mapcheck.commands.map_cmd import _numpy_with_one_blas_thread; "
+        "assert 'numpy' not in sys.modules; _numpy_with_one_blas_thread(); "
+        "tasks = len(os.listdir('/proc/self/task')) if os.path.isdir('/proc/self/task') else 1; "
+        "print('numpy' in sys.modules, 'OPENBLAS_NUM_THREADS' in os.environ, tasks)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120, env=env)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["True", "False", "1"]  # numpy loaded, environment as it was, no BLAS worker thread

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 from typing import TYPE_CHECKING, Any
 
 import click
@@ -13,7 +15,24 @@ if TYPE_CHECKING:
     from mapcheck.hdmap import HDMap
 
 
+def _numpy_with_one_blas_thread() -> None:
+    """Load numpy with one OpenBLAS thread, where nothing loaded it yet and the user set no thread count.
+
+    Reading a map does no linear algebra worth a thread, and OpenBLAS's worker pool costs start-up time (about
+    0.1 s per command on a busy 2-core machine, docs/performance.md). The environment is restored at once: OpenBLAS
+    reads it when it loads, and child processes are not affected.
+    """
+    if "numpy" in sys.modules or "OPENBLAS_NUM_THREADS" in os.environ:
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    try:
+        import numpy  # noqa: F401
+    finally:
+        del os.environ["OPENBLAS_NUM_THREADS"]
+
+
 def _load(map_path: str, config_path: str | None, origin: str | None, local_crs: str | None, tolerant: bool) -> HDMap:
+    _numpy_with_one_blas_thread()
     from mapcheck.hdmap import load_map
 
     cfg = Config.load(config_path)

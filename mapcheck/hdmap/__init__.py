@@ -2,14 +2,26 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from mapcheck.config import Config
 from mapcheck.errors import InputNotFoundError, MapError
 from mapcheck.hdmap.frames import PROJECTOR_FILE
-from mapcheck.hdmap.geojson import load_geojson, stop_lines_feature_collection, write_geojson
-from mapcheck.hdmap.lanelet2 import load_lanelet2
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Intersection, Lanelet, MapProblem, StopLine
+
+if TYPE_CHECKING:
+    from mapcheck.hdmap.geojson import load_geojson as load_geojson  # as before: attributes of the package
+    from mapcheck.hdmap.geojson import stop_lines_feature_collection, write_geojson
+    from mapcheck.hdmap.lanelet2 import load_lanelet2 as load_lanelet2
+
+_LAZY = {  # imported when first used: map info of a Lanelet2 map needs no GeoJSON code, --help neither
+    "load_geojson": "geojson",
+    "load_lanelet2": "lanelet2",
+    "stop_lines_feature_collection": "geojson",
+    "write_geojson": "geojson",
+}
 
 MAP_FILE = "lanelet2_map.osm"
 
@@ -25,6 +37,13 @@ __all__ = [
     "stop_lines_feature_collection",
     "write_geojson",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """The readers and writers of ``_LAZY``, imported on first use."""
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"mapcheck.hdmap.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _sniff(path: Path) -> str:
@@ -79,8 +98,12 @@ def load_map(
     merge_m = float(cfg.get("map", "intersection_merge_m"))
     kind = _sniff(p)
     if kind == "geojson" or (kind == "unknown" and p.suffix.lower() in (".geojson", ".json")):
+        from mapcheck.hdmap.geojson import load_geojson
+
         hdmap = load_geojson(p, org, merge_m)
     elif kind == "osm":
+        from mapcheck.hdmap.lanelet2 import load_lanelet2
+
         hdmap = load_lanelet2(p, org, crs, bool(cfg.get("map", "implicit_from_lanelet_end")), merge_m)
     else:
         raise MapError("not a map: neither OSM XML nor GeoJSON", where=str(p), hint="pass a Lanelet2 .osm or .geojson")

@@ -22,8 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ruamel.yaml import YAML
-from ruamel.yaml.error import YAMLError
 
 from mapcheck.errors import GeoError, MapError
 from mapcheck.geo import MapFrame, mgrs_square_of, utm_offset_frame
@@ -88,6 +86,9 @@ def read_projector_info(map_path: Path) -> dict[str, Any] | None:
     p = map_path.parent / PROJECTOR_FILE
     if not p.is_file():
         return None
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
+
     try:
         data = YAML(typ="safe", pure=True).load(p.read_text(encoding="utf-8"))
     except (YAMLError, UnicodeDecodeError) as exc:
@@ -105,6 +106,16 @@ def _float(s: str | None) -> float | None:
     except ValueError:
         return None
     return v
+
+
+def _num(s: str | None) -> float:
+    """``_float`` with NaN for no value (a value that is NaN stays NaN: both count as invalid coordinates)."""
+    if s is None:
+        return math.nan
+    try:
+        return float(s)
+    except ValueError:
+        return math.nan
 
 
 def _frame_from_projector(info: dict[str, Any], where: str, local_crs: str | None) -> tuple[MapFrame, bool]:
@@ -285,22 +296,13 @@ def node_coordinates(
     """Map-frame (x, y, z) of every node whose coordinates are valid; bad nodes become problems."""
     ids = list(osm.nodes)
     n = len(ids)
-    lat = np.full(n, np.nan)
-    lon = np.full(n, np.nan)
-    lx = np.full(n, np.nan)
-    ly = np.full(n, np.nan)
-    ele = np.zeros(n)
-    for i, nid in enumerate(ids):
-        node = osm.nodes[nid]
-        a, b = _float(node.lat), _float(node.lon)
-        if a is not None and b is not None:
-            lat[i], lon[i] = a, b
-        x, y = _float(node.tags.get("local_x")), _float(node.tags.get("local_y"))
-        if x is not None and y is not None:
-            lx[i], ly[i] = x, y
-        z = _float(node.tags.get("ele"))
-        if z is not None and math.isfinite(z):
-            ele[i] = z
+    nodes = list(osm.nodes.values())
+    lat = np.array([_num(nd.lat) for nd in nodes], dtype=np.float64)  # NaN: no value (as _float's None)
+    lon = np.array([_num(nd.lon) for nd in nodes], dtype=np.float64)
+    lx = np.array([_num(nd.tags.get("local_x")) for nd in nodes], dtype=np.float64)
+    ly = np.array([_num(nd.tags.get("local_y")) for nd in nodes], dtype=np.float64)
+    ele = np.array([_num(nd.tags.get("ele")) for nd in nodes], dtype=np.float64)
+    ele[~np.isfinite(ele)] = 0.0
     ll_ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180)
     loc_ok = np.isfinite(lx) & np.isfinite(ly)
     xy = np.full((n, 2), np.nan)
@@ -323,9 +325,10 @@ def node_coordinates(
                 )
         xy[loc_ok] = np.column_stack([lx[loc_ok], ly[loc_ok]])
     out: dict[int, tuple[float, float, float]] = {}
-    for i, nid in enumerate(ids):
-        if np.isfinite(xy[i]).all():
-            out[nid] = (float(xy[i, 0]), float(xy[i, 1]), float(ele[i]))
+    ok_rows = np.isfinite(xy).all(axis=1).tolist()
+    for nid, ok, x, y, z in zip(ids, ok_rows, xy[:, 0].tolist(), xy[:, 1].tolist(), ele.tolist(), strict=True):
+        if ok:
+            out[nid] = (x, y, z)
         else:
             problems.append(
                 MapProblem("node.invalid_coordinates", "error", "node", nid, "node has no valid lat/lon or local_x/y")

@@ -12,10 +12,10 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import shapely
-from shapely.geometry import LineString
 
+from mapcheck.hdmap import planar
 from mapcheck.hdmap.model import Intersection, Lanelet, StopLine
+from mapcheck.typing import FloatArray
 
 
 class _UnionFind:
@@ -51,18 +51,14 @@ def group_intersections(
         junction[sid] = nxt
     # Topology: connector lanelets shared, touching or crossing.
     placed = [s for s in ids if junction[s]]
-    geoms: list[LineString] = []
+    geoms: list[FloatArray] = []
     owner: list[int] = []
     for sid in placed:
         for lt in sorted(junction[sid]):
-            geoms.append(LineString(lanelets[lt].centerline_m))
+            geoms.append(lanelets[lt].centerline_m)
             owner.append(sid)
-    if geoms:
-        tree = shapely.STRtree(geoms)
-        for i, g in enumerate(geoms):
-            for j in tree.query(g, predicate="intersects"):
-                if owner[int(j)] != owner[i]:
-                    uf.union(owner[i], owner[int(j)])
+    for i, j in sorted(planar.intersecting_pairs(geoms, owner)):
+        uf.union(owner[i], owner[j])
     # Spatial fallback for the rest.
     if ids:
         mids = np.array([stop_lines[s].midpoint_m for s in ids])

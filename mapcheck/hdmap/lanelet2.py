@@ -7,15 +7,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import shapely
-from shapely.geometry import LineString, Point
 
+from mapcheck.hdmap import planar
 from mapcheck.hdmap.frames import choose_frame, node_coordinates
 from mapcheck.hdmap.intersections import DEFAULT_MERGE_M, group_intersections
 from mapcheck.hdmap.model import HDMap, ImplicitStopLine, Lanelet, MapProblem, RegulatoryElement, StopLine
 from mapcheck.hdmap.osm import OsmData, parse_osm
 from mapcheck.typing import FloatArray
 
+_BOX_PAD_M = 1e-6  # a centerline point, interpolated on the bounds, can lie outside their box by rounding
 STOP_END_TOLERANCE_M = 1.5  # a lanelet "ends at" a stop line when its exit-edge midpoint is this close to it
 MIN_STOP_LINE_LENGTH_M = 0.05
 _SIGNAL_SUBTYPES = {"traffic_light", "traffic_sign"}
@@ -37,6 +37,20 @@ def _way_xy(
         return None
     pts = np.array([coords[r] for r in way.refs], dtype=np.float64).reshape(-1, 3)
     return pts[:, :2], pts[:, 2]
+
+
+def _bound_boxes(lanelets: dict[int, Lanelet], ids: list[int]) -> FloatArray:
+    """(L, 4) box of each lanelet's two bounds: it holds the centerline (to rounding, see _BOX_PAD_M)."""
+    if not ids:
+        return np.zeros((0, 4))
+    pts = np.concatenate([xy for i in ids for xy in (lanelets[i].left_m, lanelets[i].right_m)])
+    starts = np.cumsum([0] + [len(lanelets[i].left_m) + len(lanelets[i].right_m) for i in ids[:-1]])
+    return np.hstack([np.minimum.reduceat(pts, starts), np.maximum.reduceat(pts, starts)])
+
+
+def _norm(v: FloatArray) -> float:
+    """``np.linalg.norm`` of a vector, bit for bit (it is ``sqrt(v.dot(v))``), without its per-call overhead."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def _build_lanelets(osm: OsmData, xy_of: dict[int, FloatArray], problems: list[MapProblem]) -> dict[int, Lanelet]:
@@ -62,9 +76,7 @@ def _build_lanelets(osm: OsmData, xy_of: dict[int, FloatArray], problems: list[M
         lxy, rxy = xy_of[left[0]], xy_of[right[0]]
         # Lanelet2 may use inverted bounds (a centre line shared by opposite lanes): orient both bounds alike,
         # then along the driving direction, which is the one that has the left bound on the left.
-        if np.linalg.norm(lxy[0] - rxy[0]) + np.linalg.norm(lxy[-1] - rxy[-1]) > np.linalg.norm(
-            lxy[0] - rxy[-1]
-        ) + np.linalg.norm(lxy[-1] - rxy[0]):
+        if _norm(lxy[0] - rxy[0]) + _norm(lxy[-1] - rxy[-1]) > _norm(lxy[0] - rxy[-1]) + _norm(lxy[-1] - rxy[0]):
             rxy = rxy[::-1]
         d = 0.5 * (lxy[-1] + rxy[-1]) - 0.5 * (lxy[0] + rxy[0])
         side = lxy.mean(axis=0) - rxy.mean(axis=0)
@@ -94,13 +106,11 @@ def _link_topology(lanelets: dict[int, Lanelet]) -> dict[int, Lanelet]:
     pred: dict[int, list[int]] = {i: [] for i in ids}
     end_mid = 0.5 * (ends[:, :2] + ends[:, 2:])
     start_mid = 0.5 * (starts[:, :2] + starts[:, 2:])
-    tree = shapely.STRtree(shapely.points(start_mid))
-    for a_idx, a in enumerate(ids):
-        for b_idx in tree.query(Point(end_mid[a_idx]), predicate="dwithin", distance=0.1):
-            b = ids[int(b_idx)]
-            if b != a and np.abs(ends[a_idx] - starts[int(b_idx)]).max() < 0.1:
-                succ[a].append(b)
-                pred[b].append(a)
+    for a_idx, b_idx in zip(*planar.near_pairs(end_mid, start_mid, 0.1), strict=True):
+        a, b = ids[int(a_idx)], ids[int(b_idx)]
+        if b != a and np.abs(ends[a_idx] - starts[b_idx]).max() < 0.1:
+            succ[a].append(b)
+            pred[b].append(a)
     return {
         i: Lanelet(
             lt.id,
@@ -117,20 +127,27 @@ def _link_topology(lanelets: dict[int, Lanelet]) -> dict[int, Lanelet]:
     }
 
 
-def _edge_lanelets(
-    line_xy: FloatArray, lanelets: dict[int, Lanelet], tree: shapely.STRtree | None, ids: list[int]
-) -> list[int]:
-    """Road lanelets of ``tree`` (one edge per lanelet) near the line whose heading crosses it."""
-    if tree is None:
+class _Edges:
+    """The lanelets' exit or entry edge midpoints (one per lanelet, in ``ids`` order) and their index."""
+
+    def __init__(self, mids: FloatArray) -> None:
+        self.mids = mids.reshape(-1, 2)
+        self.index = planar.BoxIndex(np.hstack([self.mids, self.mids]))
+
+
+def _edge_lanelets(line_xy: FloatArray, lanelets: dict[int, Lanelet], edges: _Edges, ids: list[int]) -> list[int]:
+    """Road lanelets whose edge midpoint (``edges``) is near the line and whose heading crosses it."""
+    cand = edges.index.query(planar.bounds(line_xy), pad=STOP_END_TOLERANCE_M)
+    if not len(cand):
         return []
     d = line_xy[-1] - line_xy[0]
     line_dir = math.atan2(float(d[1]), float(d[0]))
-    line = LineString(line_xy)
+    length = max(planar.line_length(line_xy), 1e-9)
     out = []
-    for idx in tree.query(line, predicate="dwithin", distance=STOP_END_TOLERANCE_M):
+    for idx in cand[planar.point_line_distances(edges.mids[cand], line_xy) <= STOP_END_TOLERANCE_M]:
         # The edge's midpoint, not a corner node it shares with an adjacent lane, must lie along the line.
         lt = lanelets[ids[int(idx)]]
-        along = line.project(tree.geometries[int(idx)]) / max(line.length, 1e-9)
+        along = planar.project(line_xy, edges.mids[int(idx)]) / length
         if not 0.05 < along < 0.95:
             continue
         if lt.is_road and abs(math.sin(lt.heading_end_rad - line_dir)) > math.sin(math.radians(45)):
@@ -142,7 +159,7 @@ def _stopped_lanelets(
     line_xy: FloatArray,
     ref_lanelets: list[int],
     lanelets: dict[int, Lanelet],
-    trees: tuple[shapely.STRtree | None, shapely.STRtree | None, shapely.STRtree | None],
+    trees: tuple[_Edges, _Edges, planar.BoxIndex],
     ids: list[int],
 ) -> list[int]:
     """The lanelets whose driving the line stops.
@@ -159,21 +176,19 @@ def _stopped_lanelets(
     if preds or starting:
         return preds or starting
     crossing = []
-    if trees[2] is not None:
-        line = LineString(line_xy)
-        d = line_xy[-1] - line_xy[0]
-        line_dir = math.atan2(float(d[1]), float(d[0]))
-        for idx in trees[2].query(line, predicate="intersects"):
-            lt = lanelets[ids[int(idx)]]
-            c = lt.centerline_m
-            hit = trees[2].geometries[int(idx)].intersection(line)
-            if hit.is_empty or not lt.is_road:
-                continue
-            k = int(np.argmin(np.linalg.norm(c - np.array(hit.centroid.coords[0]), axis=1)))
-            k = min(max(k, 1), len(c) - 1)
-            h = math.atan2(float(c[k, 1] - c[k - 1, 1]), float(c[k, 0] - c[k - 1, 0]))
-            if abs(math.sin(h - line_dir)) > math.sin(math.radians(45)):
-                crossing.append(lt.id)
+    d = line_xy[-1] - line_xy[0]
+    line_dir = math.atan2(float(d[1]), float(d[0]))
+    for idx in trees[2].query(planar.bounds(line_xy), pad=_BOX_PAD_M):
+        lt = lanelets[ids[int(idx)]]
+        c = lt.centerline_m
+        hit = planar.intersection_centroid(c, line_xy)  # None: they do not meet
+        if hit is None or not lt.is_road:
+            continue
+        k = int(np.argmin(np.linalg.norm(c - hit, axis=1)))
+        k = min(max(k, 1), len(c) - 1)
+        h = math.atan2(float(c[k, 1] - c[k - 1, 1]), float(c[k, 0] - c[k - 1, 0]))
+        if abs(math.sin(h - line_dir)) > math.sin(math.radians(45)):
+            crossing.append(lt.id)
     return sorted(crossing) or sorted(ref_lanelets)
 
 
@@ -219,10 +234,10 @@ def load_lanelet2(
         for r in lt.regulatory_element_ids:
             lanelets_of_reg.setdefault(r, []).append(lt.id)
     lt_ids = sorted(lanelets)
-    trees = (
-        shapely.STRtree(shapely.points([lanelets[i].end_m.mean(axis=0) for i in lt_ids])) if lt_ids else None,
-        shapely.STRtree(shapely.points([lanelets[i].start_m.mean(axis=0) for i in lt_ids])) if lt_ids else None,
-        shapely.STRtree([LineString(lanelets[i].centerline_m) for i in lt_ids]) if lt_ids else None,
+    trees = (  # edge midpoints: (left + right) / 2, the edge's mean(axis=0) bit for bit
+        _Edges((np.array([lanelets[i].left_m[-1] for i in lt_ids]) + [lanelets[i].right_m[-1] for i in lt_ids]) / 2),
+        _Edges((np.array([lanelets[i].left_m[0] for i in lt_ids]) + [lanelets[i].right_m[0] for i in lt_ids]) / 2),
+        planar.BoxIndex(_bound_boxes(lanelets, lt_ids)),
     )
     stop_lines: dict[int, StopLine] = {}
     for way in osm.ways.values():

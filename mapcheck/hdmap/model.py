@@ -5,13 +5,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-from shapely.geometry import LineString
 
 from mapcheck.errors import MapError
 from mapcheck.geo import MapFrame
+from mapcheck.hdmap.planar import interpolate
 from mapcheck.typing import FloatArray
+
+if TYPE_CHECKING:
+    from shapely.geometry import LineString
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,8 @@ class StopLine:
     @property
     def geometry(self) -> LineString:
         """Shapely LineString in the map frame."""
+        from shapely.geometry import LineString
+
         return LineString(self.xy_m)
 
     @property
@@ -49,9 +55,8 @@ class StopLine:
 
     @property
     def midpoint_m(self) -> FloatArray:
-        """Point halfway along the line."""
-        p = self.geometry.interpolate(0.5, normalized=True)
-        return np.array([p.x, p.y])
+        """Point halfway along the line (as shapely's ``interpolate(0.5, normalized=True)``)."""
+        return interpolate(self.xy_m, 0.5)
 
     @property
     def orientation_rad(self) -> float:
@@ -196,11 +201,14 @@ class HDMap:
 
 def _resample(xy: FloatArray, n: int) -> FloatArray:
     """Resample a polyline to ``n`` points evenly spaced by arc length."""
-    d = np.diff(xy, axis=0)
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # np.linalg.norm's sum, without its per-call overhead
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    d = xy[1:] - xy[:-1]  # np.diff, and below np.concatenate and np.column_stack, without their call overhead
+    s = np.zeros(max(len(xy), 1))
+    np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), out=s[1:])  # np.linalg.norm's sum
     if s[-1] <= 0:
         return np.repeat(xy[:1], n, axis=0)
     t = np.arange(n) * (s[-1] / (n - 1))  # np.linspace(0, s[-1], n), bit for bit
     t[-1] = s[-1]
-    return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])
+    out = np.empty((n, 2))
+    out[:, 0] = np.interp(t, s, xy[:, 0])
+    out[:, 1] = np.interp(t, s, xy[:, 1])
+    return out
