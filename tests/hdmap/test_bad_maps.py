@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -101,7 +100,8 @@ def test_tolerant_mode_lists_problems_with_ids(tmp_path: Path, capsys: pytest.Ca
 
 
 @pytest.mark.slow
-def test_large_map_loads_fast(tmp_path: Path) -> None:
+def test_large_map_loads(tmp_path: Path) -> None:
+    """A 50 MB map loads completely (its load time is benchmarks/bench_map_load.py's, not a test's)."""
     b = OsmBuilder()
     for i in range(200):  # ~50 MB: 200 x ~1600 nodes of way geometry
         for j in range(25):
@@ -111,7 +111,5 @@ def test_large_map_loads_fast(tmp_path: Path) -> None:
     path = b.write(tmp_path / "big.osm", local=True, ele=True)
     size_mb = path.stat().st_size / 1e6
     assert size_mb > 40
-    t0 = time.perf_counter()
     m = load_map(path)
     assert len(m.stop_lines) == 5000
-    assert time.perf_counter() - t0 < 30.0
