@@ -138,15 +138,15 @@ def test_modules_and_functions_stay_small_unless_a_comment_says_why() -> None:
     assert not big, "over the size limits without a '# size:' / '# long:' comment: " + "; ".join(big)
 
 
-MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|home|root|Users)/|[A-Z]:\\\\Users")
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|home|root|Users|tmp)/|[A-Z]:\\\\Users")
 PAST_PERIOD = re.compile(r"\bsessions?[ -]?\d", re.IGNORECASE)
 
 
 def _doc_files() -> Iterator[Path]:
     yield ROOT / "README.md"
     yield ROOT / "CHANGELOG.md"
-    for folder in ("docs", "tools", "benchmarks"):
-        yield from (p for p in sorted((ROOT / folder).rglob("*")) if p.is_file() and p.suffix != ".pyc")
+    for folder in ("docs", "tools", "benchmarks", "maps"):  # maps/: its README, NOTICE and projector files
+        yield from (p for p in sorted((ROOT / folder).rglob("*")) if p.is_file() and p.suffix not in (".pyc", ".osm"))
     yield from sorted((PKG / "data").glob("*.json"))
 
 
@@ -188,6 +188,8 @@ def test_architecture_doc_names_every_package_and_only_modules_that_exist() -> N
     assert not unlisted, f"docs/architecture.md does not name these modules: {unlisted}"
 
 
-@pytest.mark.parametrize("line", ["see /work/train/s7/run.sh", "the session-6 checkpoint", "Sessions 4"])
+@pytest.mark.parametrize(
+    "line", ["see /work/train/s7/run.sh", "--out /tmp/gap/x", "the session-6 checkpoint", "Sessions 4"]
+)
 def test_the_doc_check_catches_what_it_should(line: str) -> None:
     assert MACHINE_PATH.search(line) or PAST_PERIOD.search(line)
