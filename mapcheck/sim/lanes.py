@@ -100,7 +100,7 @@ class LaneGraph:
             internal[iid] = frozenset(s for c in cs for s in succ.get(c.lanelet_id, ()))
             offsets[iid] = (zlib.crc32(f"{seed}:{iid}".encode()) % 1000) / 1000.0 * LIGHT_CYCLE_S
         return cls(cl, lengths, succ, {k: tuple(v) for k, v in pred.items()}, controls, internal, offsets,
-                   _crossings(cl))
+                   centerline_crossings(cl))
 
     def light_state(self, control: StopControl, t_s: float) -> str:
         """The light (green | yellow | red) of a light-controlled approach at sim time ``t_s``."""
@@ -133,7 +133,7 @@ class LaneGraph:
         return None
 
 
-def _crossings(centerlines: dict[int, FloatArray]) -> dict[int, frozenset[int]]:
+def centerline_crossings(centerlines: dict[int, FloatArray]) -> dict[int, frozenset[int]]:
     """Pairs of lanelets whose centrelines cross (paths through a junction that conflict)."""
     ids = sorted(centerlines)
     if not ids:

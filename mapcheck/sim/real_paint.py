@@ -21,6 +21,7 @@ from shapely.geometry import LineString
 from shapely.strtree import STRtree
 
 from mapcheck.hdmap import HDMap
+from mapcheck.sim.lanes import centerline_crossings
 from mapcheck.typing import FloatArray
 
 TOUCH_M = 0.5  # end points this close: one line continued (as detect/painted.py)
@@ -79,17 +80,21 @@ def touching(a: FloatArray, b: FloatArray) -> bool:
     return bool(ends.min() <= TOUCH_M) and _parallel(a, b)
 
 
+def _side_by_side(a: FloatArray, b: FloatArray) -> tuple[float, float, float]:
+    """``b`` beside ``a``: midpoint distance across ``a``, overlap along ``a``, the shorter's extent (m)."""
+    d = _direction(a)
+    n = np.array([-d[1], d[0]])
+    off = abs(float(np.dot(0.5 * (b[0] + b[-1]) - 0.5 * (a[0] + a[-1]), n)))
+    sa, sb = sorted(float(np.dot(p, d)) for p in a[[0, -1]]), sorted(float(np.dot(p, d)) for p in b[[0, -1]])
+    return off, min(sa[1], sb[1]) - max(sa[0], sb[0]), min(sa[1] - sa[0], sb[1] - sb[0])
+
+
 def stacked(a: FloatArray, b: FloatArray) -> bool:
     """Parallel near-duplicates: within ``STACK_M`` across and overlapping along half the shorter one."""
     if not _parallel(a, b):
         return False
-    d = _direction(a)
-    n = np.array([-d[1], d[0]])
-    if abs(float(np.dot(0.5 * (b[0] + b[-1]) - 0.5 * (a[0] + a[-1]), n))) > STACK_M:
-        return False
-    sa, sb = sorted(float(np.dot(p, d)) for p in a[[0, -1]]), sorted(float(np.dot(p, d)) for p in b[[0, -1]])
-    overlap = min(sa[1], sb[1]) - max(sa[0], sb[0])
-    return overlap >= 0.5 * min(sa[1] - sa[0], sb[1] - sb[0])
+    off, overlap, shorter = _side_by_side(a, b)
+    return off <= STACK_M and overlap >= 0.5 * shorter
 
 
 def paint_groups(lines: list[tuple[int, FloatArray]]) -> tuple[list[list[int]], set[int]]:
@@ -128,12 +133,7 @@ def paint_groups(lines: list[tuple[int, FloatArray]]) -> tuple[list[list[int]], 
 def junction_lanelets(hd: HDMap) -> set[int]:
     """Road lanelets inside junctions: past a stop line and turning, crossing another path, or short."""
     road = {lid: lt for lid, lt in hd.lanelets.items() if lt.is_road}
-    ids = sorted(road)
-    crossing: set[int] = set()
-    if ids:
-        lines = [LineString(road[i].centerline_m) for i in ids]
-        a, b = STRtree(lines).query(lines, predicate="crosses")
-        crossing = {ids[int(i)] for i, j in zip(a.tolist(), b.tolist(), strict=True) if i != j}
+    crossing = set(centerline_crossings({lid: lt.centerline_m for lid, lt in road.items()}))
     stop_lanelets = {lid for sl in hd.stop_line_list() for lid in sl.lanelet_ids}
     out = set()
     for lid in stop_lanelets:
@@ -177,17 +177,12 @@ def crossing_edges(ways: list[tuple[int, FloatArray]]) -> tuple[list[Crossing], 
     chords = [(wid, np.asarray(xy, dtype=np.float64)[[0, -1]]) for wid, xy in ways if len(xy) >= 2]
     cands: list[tuple[float, int, int]] = []
     for i, (_, a) in enumerate(chords):
-        d = _direction(a)
-        n = np.array([-d[1], d[0]])
         for j in range(i + 1, len(chords)):
             b = chords[j][1]
             if not _parallel(a, b):
                 continue
-            off = abs(float(np.dot(0.5 * (b[0] + b[1]) - 0.5 * (a[0] + a[1]), n)))
-            sa = sorted(float(np.dot(p, d)) for p in a)
-            sb = sorted(float(np.dot(p, d)) for p in b)
-            overlap = min(sa[1], sb[1]) - max(sa[0], sb[0])
-            if 1.5 <= off <= 8.0 and overlap >= 0.5 * min(sa[1] - sa[0], sb[1] - sb[0]):
+            off, overlap, shorter = _side_by_side(a, b)
+            if 1.5 <= off <= 8.0 and overlap >= 0.5 * shorter:
                 cands.append((off, i, j))
     used: set[int] = set()
     out = []
