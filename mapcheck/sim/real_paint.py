@@ -21,6 +21,7 @@ from shapely.geometry import LineString
 from shapely.strtree import STRtree
 
 from mapcheck.hdmap import HDMap
+from mapcheck.sim.disjoint import DisjointSets
 from mapcheck.sim.lanes import centerline_crossings
 from mapcheck.typing import FloatArray
 
@@ -102,14 +103,7 @@ def paint_groups(lines: list[tuple[int, FloatArray]]) -> tuple[list[list[int]], 
 
     Ids are those of ``lines``; of each stacked pair the later id (in ``lines`` order) is not painted.
     """
-    parent = list(range(len(lines)))
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
+    sets = DisjointSets(len(lines))
     unpainted: set[int] = set()
     if lines:
         geoms = [LineString(xy) for _, xy in lines]
@@ -121,13 +115,10 @@ def paint_groups(lines: list[tuple[int, FloatArray]]) -> tuple[list[list[int]], 
                 a, b = lines[i][1], lines[j][1]
                 is_stack = stacked(a, b)
                 if is_stack or touching(a, b):
-                    parent[root(j)] = root(i)
+                    sets.join(i, j)
                     if is_stack and lines[i][0] not in unpainted:
                         unpainted.add(lines[j][0])
-    groups: dict[int, list[int]] = {}
-    for i, (sid, _) in enumerate(lines):
-        groups.setdefault(root(i), []).append(sid)
-    return [groups[k] for k in sorted(groups)], unpainted
+    return [[lines[i][0] for i in g] for g in sets.groups()], unpainted
 
 
 def junction_lanelets(hd: HDMap) -> set[int]:

@@ -16,6 +16,7 @@ from shapely.geometry import LineString
 
 from mapcheck.hdmap import HDMap, Lanelet
 from mapcheck.hdmap.model import _resample
+from mapcheck.sim.disjoint import DisjointSets
 from mapcheck.typing import FloatArray
 
 _CONTROL_SUBTYPES = {"traffic_light", "traffic_sign", "right_of_way", "all_way_stop", "stop_line"}
@@ -110,14 +111,7 @@ def added_candidates(hdmap: HDMap) -> list[list[Approach]]:
 
 
 def _group(cands: list[Approach]) -> list[list[Approach]]:
-    parent = list(range(len(cands)))
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
+    sets = DisjointSets(len(cands))
     for i, a in enumerate(cands):
         for j in range(i + 1, len(cands)):
             b = cands[j]
@@ -127,8 +121,6 @@ def _group(cands: list[Approach]) -> list[list[Approach]]:
                 float(np.linalg.norm(a.right_end_m - b.left_end_m)), float(np.linalg.norm(a.left_end_m - b.right_end_m))
             )
             if touch < 0.05:
-                parent[find(i)] = find(j)
-    groups: dict[int, list[Approach]] = {}
-    for i, a in enumerate(cands):
-        groups.setdefault(find(i), []).append(a)
-    return sorted((sorted(g, key=lambda a: a.lanelet_id) for g in groups.values()), key=lambda g: g[0].lanelet_id)
+                sets.join(j, i)
+    groups = [[cands[i] for i in g] for g in sets.groups()]
+    return sorted((sorted(g, key=lambda a: a.lanelet_id) for g in groups), key=lambda g: g[0].lanelet_id)
