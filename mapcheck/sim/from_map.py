@@ -9,7 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from shapely.geometry import LineString, Point, Polygon
+import shapely
+from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
@@ -124,7 +125,7 @@ def build_world_from_map(hd: HDMap, seed: int) -> World:
         paint.append(
             PaintMark("zebra", cr.xy_m, cr.width_m, float(rng.uniform(0.5, 1.0)), rule.zebra_m, cr.edge_ids[0])
         )
-    stripe_mids = [xy.mean(axis=0) for w, xy in edges]
+    stripe_mids = np.array([xy.mean(axis=0) for _, xy in edges]).reshape(-1, 2)
     paths = []
     for i in cross_ids:
         lt = hd.lanelets[i]
@@ -132,7 +133,8 @@ def build_world_from_map(hd: HDMap, seed: int) -> World:
         c = lt.centerline_m
         width = max(float(LineString(left).hausdorff_distance(LineString(right))), 1.5)
         # a crossing drawn stripe by stripe (Autoware) is painted from its ways; any other gets a zebra
-        if not any(_lanelet_poly(hd, i).buffer(0.5).contains(Point(*m)) for m in stripe_mids):
+        area = _lanelet_poly(hd, i).buffer(0.5)
+        if not shapely.contains_xy(area, stripe_mids[:, 0], stripe_mids[:, 1]).any():
             paint.append(PaintMark("zebra", c, width, float(rng.uniform(0.5, 1.0)), rule.zebra_m, i))
         d = (c[-1] - c[0]) / max(float(np.linalg.norm(c[-1] - c[0])), 1e-9)
         paths.append(CrosswalkPath(i, np.array([c[0] - 2.0 * d, c[-1] + 2.0 * d]), 0))
