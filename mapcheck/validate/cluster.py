@@ -32,7 +32,7 @@ def log_task(paths: Sequence[str], config_values: dict[str, Any], model_path: st
     from mapcheck.validate.store import EvidenceStore
 
     with tempfile.TemporaryDirectory(prefix="mapcheck-task-") as tmp:
-        log = LogInput(tuple(Path(p) for p in paths))
+        log = LogInput.from_specs(paths)
         res = process_log(log, worker_predictor(model_path, threads), worker_config(config_values),
                           Path(tmp) / "snaps")
         snaps = {stamp: png.read_bytes() for stamp, png in res.snapshots.items()}

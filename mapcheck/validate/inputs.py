@@ -26,6 +26,15 @@ class LogInput:
         extra = f" (+{len(self.paths) - 1})" if len(self.paths) > 1 else ""
         return f"{self.paths[0].name}{extra}"
 
+    def specs(self) -> list[str]:
+        """The parts as strings, as a worker task receives them (``from_specs`` reads them back)."""
+        return [str(p) for p in self.paths]
+
+    @classmethod
+    def from_specs(cls, specs: Sequence[str]) -> LogInput:
+        """The log of ``specs()`` (on a worker)."""
+        return cls(tuple(Path(s) for s in specs))
+
     def sha256(self) -> str:
         """Hash over all parts, read once per LogInput (the store key and the result both need it)."""
         memo = self.__dict__.get("_sha256")

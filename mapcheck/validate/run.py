@@ -325,7 +325,7 @@ def _on_cluster(
 
     if not todo:
         return {}
-    jobs = [(lg.name, [str(p) for p in lg.paths], keys[lg]) for lg in todo]
+    jobs = [(lg.name, lg.specs(), keys[lg]) for lg in todo]
     failed = run_tasks(jobs, cfg, str(model_path), sink.store.url, scheduler, retries=retries, progress=progress)
     out: dict[LogInput, LogResult] = {}
     for lg in todo:
