@@ -1,40 +1,119 @@
 """Per-log work on a Dask cluster: one task per log, evidence into the store, failures as skipped logs.
 
 ``--scheduler tcp://HOST:PORT`` uses a running cluster (``dask scheduler`` / ``dask worker``, or any deployment);
-without it, ``--workers N`` (N > 1) starts a local cluster of N single-threaded worker processes on 127.0.0.1.
-Each worker loads the model once (a per-process cache keyed by checkpoint path and threads); per-log work
-reads no map, so none is sent. A task replays its log (a path the workers can read: a shared or mounted folder),
-writes its evidence and snapshots to the store (a shared folder or an fsspec URL) atomically and returns the
-key. A task
+without it, ``--workers N`` (N > 1) starts a local cluster of N single-threaded worker processes on 127.0.0.1,
+which ignore Ctrl-C (the parent's) and end with the parent, even by SIGKILL (PR_SET_PDEATHSIG on Linux and a
+getppid poll). Each worker loads the model once (a per-process cache keyed by checkpoint path and threads);
+per-log work reads no map, so none is sent. A task replays its log (a path or URL the workers can read), writes
+its evidence and snapshots to the store (a shared folder or an fsspec URL) atomically and returns the key; while
+it runs, its snapshots are staged in ``<store>/.<key>.staging`` (a local store) or a temporary folder. A task
 that fails is retried ``retries`` times (a killed worker's task is rescheduled by Dask itself); after that the
-log is reported as skipped with the reason. A failed attempt leaves nothing in the store.
+log is reported as skipped with the reason. A failed attempt leaves nothing in the store. An interrupted run
+(SIGINT, SIGTERM) kills the local workers at once and removes their staging folders.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import os
+import shutil
+import signal
+import sys
 import tempfile
-from collections.abc import Callable, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from distributed.diagnostics.plugin import WorkerPlugin
+
 from mapcheck.config import Config
 from mapcheck.errors import MapcheckError, RunError
+from mapcheck.model.api import StopLinePredictor
+
+_WORKER: dict[tuple[str, int], StopLinePredictor] = {}  # (checkpoint path, threads) -> predictor
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PARENT_POLL_S = 0.5
 
 
-def log_task(paths: Sequence[str], config_values: dict[str, Any], model_path: str, threads: int, store_url: str,
-             key: str) -> dict[str, Any]:
-    """One log on a worker: replay, detect, store the evidence; returns the key and the frame count."""
+def exit_with_parent(parent_pid: int) -> None:
+    """End this process once ``parent_pid`` is gone, even by SIGKILL: PR_SET_PDEATHSIG on Linux, a getppid poll."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    if os.getppid() != parent_pid:  # the parent died before the death signal was asked for
+        os._exit(1)
+    threading.Thread(target=watch, name="mapcheck-parent-watch", daemon=True).start()
+
+
+class ParentWatch(WorkerPlugin):
+    """A Dask worker plugin for the local cluster's workers: ignore SIGINT, die with the parent process."""
+
+    name = "mapcheck-parent-watch"
+
+    def __init__(self, parent_pid: int) -> None:
+        self.parent_pid = parent_pid
+
+    def setup(self, worker: Any) -> None:
+        """Runs in each worker process as it joins."""
+        with contextlib.suppress(ValueError):  # not the main thread: Ctrl-C goes to the parent's group anyway
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        exit_with_parent(self.parent_pid)
+
+    def teardown(self, worker: Any) -> None:
+        """Nothing to undo."""
+
+
+def worker_predictor(model_path: str, threads: int) -> StopLinePredictor:
+    """A worker process's predictor for ``model_path``: loaded on first use, kept for the worker's life."""
+    from mapcheck.validate.local import INFER_BATCH
+
+    key = (model_path, threads)
+    if key not in _WORKER:
+        from mapcheck.model.infer import Predictor
+
+        _WORKER[key] = Predictor(model_path, threads=threads, batch_size=INFER_BATCH)
+    return _WORKER[key]
+
+
+def worker_config(config_values: dict[str, Any]) -> Config:
+    """The run's config in a worker, without a replay process of its own.
+
+    The workers already fill the cores; the frames are the same either way (logs.prefetch).
+    """
+    return Config({**config_values, "logs": {**config_values["logs"], "prefetch": False}})
+
+
+def log_task(specs: Sequence[str], config_values: dict[str, Any], model_path: str, threads: int, store_url: str,
+             key: str, staging: str | None = None) -> dict[str, Any]:
+    """One log on a worker: replay, detect, store the evidence; returns the key and the frame count.
+
+    ``staging`` is the folder its snapshots go to meanwhile (removed afterwards); None: a temporary folder.
+    """
     from mapcheck.validate.inputs import LogInput
-    from mapcheck.validate.pool import worker_config, worker_predictor
     from mapcheck.validate.process import process_log
     from mapcheck.validate.resultdoc import result_doc
     from mapcheck.validate.store import EvidenceStore
 
-    with tempfile.TemporaryDirectory(prefix="mapcheck-task-") as tmp:
-        log = LogInput.from_specs(paths)
-        res = process_log(log, worker_predictor(model_path, threads), worker_config(config_values),
-                          Path(tmp) / "snaps")
+    with contextlib.ExitStack() as stack:
+        if staging is None:
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mapcheck-task-")))
+        else:
+            folder = Path(staging)
+            shutil.rmtree(folder, ignore_errors=True)  # a killed attempt's leftovers
+            stack.callback(shutil.rmtree, folder, ignore_errors=True)
+        res = process_log(LogInput.from_specs(specs), worker_predictor(model_path, threads),
+                          worker_config(config_values), folder / "snaps")
         snaps = {stamp: png.read_bytes() for stamp, png in res.snapshots.items()}
         EvidenceStore(store_url).write(key, result_doc(res), snaps)
     return {"key": key, "frames": len(res.frames)}
@@ -47,6 +126,47 @@ def _reason(exc: BaseException) -> str:
     return f"{name}: {exc}" if str(exc) else name
 
 
+@contextlib.contextmanager
+def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A client of ``scheduler``, or of a local cluster of ``workers`` processes stopped at once on an interrupt."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="15s")  # type: ignore[no-untyped-call]
+        except (OSError, TimeoutError) as exc:
+            raise RunError(f"cannot reach the Dask scheduler {scheduler}",
+                           hint="check --scheduler (tcp://HOST:PORT) and that the scheduler runs") from exc
+        with client:
+            yield client
+        return
+    cluster = LocalCluster(  # type: ignore[no-untyped-call]
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+        silence_logs=50,
+    )
+    try:
+        with Client(cluster) as client:  # type: ignore[no-untyped-call]
+            client.register_plugin(ParentWatch(os.getpid()))
+            pids = client.run(os.getpid)
+            try:
+                yield client
+            except BaseException:
+                _kill_local(cluster, pids.values())
+                raise
+    finally:
+        cluster.close(timeout=10)
+
+
+def _kill_local(cluster: Any, pids: Any) -> None:
+    """End the local workers now: no restart by their nannies, SIGKILL to each process."""
+    for nanny in list(cluster.workers.values()):
+        with contextlib.suppress(AttributeError):
+            nanny.close_gracefully()
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            os.kill(int(pid), signal.SIGKILL)
+
+
 def run_tasks(
     todo: Sequence[tuple[str, Sequence[str], str]],
     config: Config,
@@ -56,33 +176,23 @@ def run_tasks(
     workers: int = 2,
     retries: int = 2,
     progress: Callable[[str, float], None] | None = None,
+    staging: Callable[[str], str | None] = lambda key: None,
 ) -> dict[str, str]:
-    """Run ``(name, paths, key)`` logs as Dask tasks; the reasons of those that failed, by name."""
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError as exc:  # pragma: no cover - a dependency of the package
-        raise RunError("dask.distributed is not installed", hint="pip install 'dask[distributed]'") from exc
+    """Run ``(name, specs, key)`` logs as Dask tasks; the reasons of those that failed, by name.
+
+    ``staging(key)`` names the folder a task stages its snapshots in (None: a temporary folder on the worker).
+    """
+    from distributed import as_completed
+
     values = {k: dict(v) for k, v in config.values.items()}
     threads = 1 if scheduler is None else int(config.get("model", "threads"))
-    with contextlib.ExitStack() as stack:
-        if scheduler is None:
-            cluster = stack.enter_context(LocalCluster(  # type: ignore[no-untyped-call]
-                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=50,
-            ))
-            client = stack.enter_context(Client(cluster))  # type: ignore[no-untyped-call]
-        else:
-            try:
-                client = stack.enter_context(Client(scheduler, timeout="15s"))  # type: ignore[no-untyped-call]
-            except (OSError, TimeoutError) as exc:
-                raise RunError(f"cannot reach the Dask scheduler {scheduler}",
-                               hint="check --scheduler (tcp://HOST:PORT) and that the scheduler runs") from exc
+    failed: dict[str, str] = {}
+    with _client(scheduler, min(workers, len(todo))) as client:
         futures = {
-            client.submit(log_task, list(paths), values, model_path, threads, store_url, key, retries=retries,
-                          key=f"mapcheck-log-{key}", pure=False): name
-            for name, paths, key in todo
+            client.submit(log_task, list(specs), values, model_path, threads, store_url, key, staging(key),
+                          retries=retries, key=f"mapcheck-log-{key}", pure=False): name
+            for name, specs, key in todo
         }
-        failed: dict[str, str] = {}
         for fut in as_completed(futures):  # type: ignore[no-untyped-call]
             name = futures[fut]
             try:

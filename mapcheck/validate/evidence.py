@@ -19,7 +19,7 @@ from mapcheck.validate.store import EvidenceStore
 
 
 class StoreSink:
-    """A ResultSink (validate/pool.py) over an EvidenceStore."""
+    """A ResultSink (validate/local.py) over an EvidenceStore."""
 
     def __init__(self, store: EvidenceStore) -> None:
         self.store = store

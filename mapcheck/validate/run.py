@@ -29,8 +29,8 @@ from mapcheck.report.review import Reviews, gather_reviews, not_rejected, review
 from mapcheck.validate.digest import checkpoint_sha256, file_sha256
 from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.inputs import LogInput
+from mapcheck.validate.local import INFER_BATCH, process_serial, sweep_stale
 from mapcheck.validate.overlap import LogScreen
-from mapcheck.validate.pool import INFER_BATCH, process_logs, sweep_stale
 from mapcheck.validate.process import LogResult
 from mapcheck.validate.store import EvidenceStore, store_key
 
@@ -134,7 +134,8 @@ def validate(
 
     Per-log evidence goes to the evidence ``store`` (default ``<out>/../store``), keyed by log, model and config:
     a log already there is not processed again. With ``scheduler`` the logs are Dask tasks on that cluster
-    (retried ``retries`` times, then skipped with the reason); else ``workers`` local processes. The report folder
+    (retried ``retries`` times, then skipped with the reason); else with ``workers`` > 1 on a local Dask cluster of
+    that many processes, and with one worker in this process. The report folder
     holds summary.json, changes.geojson, intersections/, report.html, timing.json (run facts: stage times, which
     logs came from the store) and, with ``fixed_map``, fixed_map.osm; all of it is swapped in at once. Unwritable
     ``out_dir``/``store`` or ``workers`` < 1 raise InputError before any log is processed, and so does a bad
@@ -172,10 +173,10 @@ def validate(
         else:
             todo.append(lg)
     try:
-        if scheduler is not None:
-            results.update(_on_cluster(todo, keys, sink, cfg, model_path, scheduler, retries, progress))
+        if scheduler is not None or (workers > 1 and len(todo) > 1):
+            results.update(_on_cluster(todo, keys, sink, cfg, model_path, (scheduler, workers), retries, progress))
         else:
-            results.update(process_logs(todo, predictor, model_path, cfg, workers, sink, keys, progress))
+            results.update(process_serial(todo, predictor, cfg, sink, keys, progress))
         return _decide_and_report(logs, results, screen, hd, (map_path, map_sha), predictor, model_sha, cfg, out,
                                   fixed_map, todo, t_start, reviews)
     finally:
@@ -296,7 +297,7 @@ def _inputs(
         "map": {"path": str(map_path), "sha256": map_sha},
         "logs": [
             {
-                "path": [str(p) for p in lg.paths],
+                "path": lg.specs(),  # local paths as given, URLs in their canonical form
                 "name": lg.name,
                 "sha256": results[lg].sha256,
                 "frames": len(results[lg].frames),
@@ -315,18 +316,28 @@ def _on_cluster(
     sink: StoreSink,
     cfg: Config,
     model_path: Path,
-    scheduler: str,
+    where: tuple[str | None, int],
     retries: int,
     progress: Callable[[str, float], None] | None,
 ) -> dict[LogInput, LogResult]:
-    """The logs as Dask tasks on ``scheduler``; a log whose task failed gets a result that skips it."""
+    """The logs as Dask tasks on ``where``'s scheduler, or on a local cluster of ``where``'s worker count.
+
+    A log whose task failed gets a result that skips it; an interrupted run leaves no staging folder.
+    """
     from mapcheck.validate.cluster import run_tasks
     from mapcheck.validate.process import make_issue
 
     if not todo:
         return {}
     jobs = [(lg.name, lg.specs(), keys[lg]) for lg in todo]
-    failed = run_tasks(jobs, cfg, str(model_path), sink.store.url, scheduler, retries=retries, progress=progress)
+    scheduler, workers = where
+    local = sink.store.local
+    try:
+        failed = run_tasks(jobs, cfg, str(model_path), sink.store.url, scheduler, workers, retries, progress,
+                           staging=lambda key: str(sink.staging(key)) if local else None)
+    except BaseException:
+        sink.discard(keys[lg] for lg in todo)
+        raise
     out: dict[LogInput, LogResult] = {}
     for lg in todo:
         res = None if lg.name in failed else sink.load(keys[lg])

@@ -126,7 +126,7 @@ def _no_processing(monkeypatch: pytest.MonkeyPatch) -> None:
     def fail(*a: object, **k: object) -> None:
         raise AssertionError("a log was processed before --out was checked")
 
-    monkeypatch.setattr("mapcheck.validate.pool.process_log", fail)
+    monkeypatch.setattr("mapcheck.validate.local.process_log", fail)
 
 
 def _one_error_line(err: str) -> str:

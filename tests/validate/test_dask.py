@@ -153,3 +153,31 @@ def test_killing_a_worker_mid_run_gives_the_same_findings(
     finally:
         c.stop()
     assert _findings(res.out_dir) == _findings(ref.out_dir)
+
+
+def test_workers_n_runs_a_local_cluster_with_the_findings_of_one_process(
+    town: tuple[Path, list[Path]], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import distributed
+
+    map_path, logs = town
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + os.urandom(4096))
+    inputs = [LogInput((p,)) for p in logs[:2]]
+    one = validate(inputs, map_path, tmp_path / "one" / "r", store=tmp_path / "one" / "store")
+    started: list[int] = []
+    real = distributed.LocalCluster
+
+    def spy(*a: object, **k: object) -> object:
+        started.append(int(k["n_workers"]))  # type: ignore[call-overload]
+        assert k["host"] == "127.0.0.1"
+        return real(*a, **k)  # type: ignore[no-untyped-call]
+
+    monkeypatch.setattr(distributed, "LocalCluster", spy)
+    two = validate([*inputs, LogInput((bad,))], map_path, tmp_path / "two" / "r", store=tmp_path / "two" / "store",
+                   workers=2)
+    assert started == [2]
+    assert _findings(two.out_dir) == _findings(one.out_dir)
+    summary = json.loads((two.out_dir / "summary.json").read_text(encoding="utf-8"))
+    assert [s["log"] for s in summary["skipped_logs"]] == ["bad.mcap"]
+    assert not list((tmp_path / "two" / "store").glob(".*.staging"))
