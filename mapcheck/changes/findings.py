@@ -60,6 +60,7 @@ class Finding:
     last_seen_ns: int | None = None
     decisive_frames: tuple[tuple[str, int], ...] = field(default_factory=tuple)
     note: str = ""
+    first_appeared: str | None = None  # a change's first night (YYYY-MM-DD) in a window of nights (changes/window.py)
 
     @property
     def match_rate(self) -> float:

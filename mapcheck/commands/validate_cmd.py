@@ -73,6 +73,13 @@ def make_progress(quiet: bool):  # type: ignore[no-untyped-def]
     default=None,
     help="Evidence store, a folder or fsspec URL (default <out>/../store); logs already in it are not processed.",
 )
+@click.option(
+    "--window",
+    default="14d",
+    show_default=True,
+    help="Decide over this much log time of nights (e.g. 14d, 36h; 0: tonight's logs only): the earlier reports' "
+    "logs in the same reports folder join from the store, newer evidence winning.",
+)
 @click.option("--scheduler", default=None, help="A running Dask scheduler (tcp://HOST:PORT): one task per log.")
 @click.option("--write-fixed-map", is_flag=True, help="Also write fixed_map.osm with the corrections applied.")
 @click.option(
@@ -93,6 +100,7 @@ def validate_cmd(
     config_path: str | None,
     workers: int,
     store: str | None,
+    window: str,
     scheduler: str | None,
     write_fixed_map: bool,
     review_path: str | None,
@@ -101,16 +109,18 @@ def validate_cmd(
 ) -> None:
     """Validate MAP against drive logs (paths, globs, @list files; a+b joins split files) and write a report."""
     from mapcheck.validate.run import default_out_dir, validate
+    from mapcheck.validate.window import parse_window
 
     if workers < 1:
         raise InputError(f"--workers must be >= 1, not {workers}", hint="pass --workers 1 or more")
+    window_s = parse_window(window)
     cfg = Config.load(config_path)
     out = Path(out_dir) if out_dir else default_out_dir()
     # validate() checks that --out and --store can be written before any log is processed, and writes
     # fixed_map.osm into the report folder before it is swapped in (all of the new report, or none of it).
     res = validate(
         expand_logs(logs), map_path, out, model_path, cfg, workers, store, make_progress(quiet),
-        fixed_map=write_fixed_map, scheduler=scheduler, review=review_path,
+        fixed_map=write_fixed_map, scheduler=scheduler, review=review_path, window_s=window_s,
     )
     from mapcheck.report.review import changes_left
     from mapcheck.report.summary import log_issue_lines

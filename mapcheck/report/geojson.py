@@ -39,6 +39,7 @@ def finding_properties(f: Finding) -> dict[str, Any]:
         "logs": list(f.logs),
         "first_seen": iso_time(f.first_seen_ns),
         "last_seen": iso_time(f.last_seen_ns),
+        "first_appeared": f.first_appeared,
         "note": f.note,
     }
 

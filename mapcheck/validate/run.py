@@ -33,6 +33,7 @@ from mapcheck.validate.local import INFER_BATCH, process_serial, sweep_stale
 from mapcheck.validate.overlap import LogScreen
 from mapcheck.validate.process import LogResult
 from mapcheck.validate.store import EvidenceStore, store_key
+from mapcheck.validate.window import WindowEvidence, earlier_evidence
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,21 @@ def run_decisions(
 ) -> list[Finding]:
     """Accumulate and decide."""
     return decide(accumulate(hdmap, spec, results, config), rates, decision_params(config))
+
+
+def window_decisions(
+    hdmap: HDMap, spec: GridSpec, tonight: Sequence[LogResult], earlier: Sequence[LogResult], config: Config,
+    rates: DetectionRates,
+) -> tuple[list[Finding], list[str]]:
+    """(findings, nights): tonight's logs as one night, earlier logs by their night, newer evidence winning."""
+    from mapcheck.changes.window import decide_over_nights
+    from mapcheck.validate.window import by_night
+
+    tonight_night = night_of(f.stamp_ns for r in tonight for f in r.frames)
+    groups = by_night(earlier)
+    groups[tonight_night] = [*groups.get(tonight_night, []), *tonight]
+    nights = [(n, accumulate(hdmap, spec, rs, config)) for n, rs in sorted(groups.items())]
+    return decide_over_nights(nights, rates, decision_params(config)), [n for n, _ in nights]
 
 
 def realtime_factor(results: Sequence[LogResult]) -> float:
@@ -129,6 +145,7 @@ def validate(
     scheduler: str | None = None,
     retries: int = 2,
     review: str | Path | None = None,
+    window_s: float = 0.0,
 ) -> ValidateResult:
     """Replay, detect, associate and decide over ``logs``; write the report to ``out_dir`` atomically.
 
@@ -140,7 +157,9 @@ def validate(
     logs came from the store) and, with ``fixed_map``, fixed_map.osm; all of it is swapped in at once. Unwritable
     ``out_dir``/``store`` or ``workers`` < 1 raise InputError before any log is processed, and so does a bad
     review file: ``review`` (``--review``) or the review.json of the previous report (report/review.py), whose
-    decisions the report shows and ``fixed_map`` honours (rejected findings are left out).
+    decisions the report shows and ``fixed_map`` honours (rejected findings are left out). With ``window_s`` > 0
+    the earlier reports' logs (same reports folder) within that much log time join the decision, night by night, newer
+    evidence winning (validate/window.py, changes/window.py).
     """
     from mapcheck.model.checkpoint import checkpoint_paths, default_checkpoint
     from mapcheck.model.infer import Predictor
@@ -177,8 +196,10 @@ def validate(
             results.update(_on_cluster(todo, keys, sink, cfg, model_path, (scheduler, workers), retries, progress))
         else:
             results.update(process_serial(todo, predictor, cfg, sink, keys, progress))
+        earlier = earlier_evidence(sink, out, hd, list(results.values()), set(keys.values()), model_sha,
+                                   cfg.evidence_digest(), window_s)
         return _decide_and_report(logs, results, screen, hd, (map_path, map_sha), predictor, model_sha, cfg, out,
-                                  fixed_map, todo, t_start, reviews)
+                                  fixed_map, todo, t_start, reviews, earlier)
     finally:
         sink.close()
 
@@ -197,23 +218,30 @@ def _decide_and_report(
     todo: Sequence[LogInput],
     t_start: float,
     reviews: Reviews | None = None,
+    earlier: WindowEvidence | None = None,
 ) -> ValidateResult:
-    """Screen the logs, decide over the kept ones and write the report folder (with the reviews' decisions)."""
+    """Screen the logs, decide over the kept ones (and the window's ``earlier`` logs) and write the report folder."""
     map_path, map_sha = map_id
     ordered = [results[lg] for lg in logs]
     kept = screen.apply(logs, results)  # unreadable, off the map, no frame: skipped; none usable: InputError
     t0 = time.perf_counter()
     rates = _rates(predictor.checkpoint.meta)
-    findings = run_decisions(hd, predictor.spec, kept, cfg, rates)
+    earlier = earlier or WindowEvidence(0.0)
+    if earlier.window_s > 0:
+        findings, nights = window_decisions(hd, predictor.spec, kept, earlier.earlier, cfg, rates)
+    else:
+        findings, nights = run_decisions(hd, predictor.spec, kept, cfg, rates), []
     t_decide = time.perf_counter() - t0
     reviews = reviews or Reviews()
     keys, extra = reviewed_history(findings, previous_report(out), night_of(f.stamp_ns for r in kept for f in r.frames),
                                    reviews)
+    if earlier.window_s > 0:
+        extra["window"] = earlier.summary(nights)
     info = ReportInputs(
         inputs=_inputs(logs, results, map_path, map_sha, screen, predictor.checkpoint.meta),
         model=_model_doc(predictor.checkpoint.path.name, model_sha, rates),
         config_hash=cfg.digest(),
-        snapshots=_decisive_snapshots(findings, kept),
+        snapshots=_decisive_snapshots(findings, [*kept, *earlier.earlier]),
         extra=extra,
         gpkg=GpkgExtras(
             [(r.log, f.stamp_ns, d.as_array()) for r in kept for f in r.frames for d in f.detections],
