@@ -206,8 +206,12 @@ class LogScreen:
             raise local_only_error(self.map_path)
 
     def precheck(self, lg: LogInput) -> LogResult | None:
-        """Read the log's GNSS fixes; when none is near the map, a stand-in result (the log is not processed)."""
-        self.fixes[lg] = read_gnss_fixes(lg.paths, self.config)
+        """Read the log's GNSS fixes; when none is near the map, a stand-in result (the log is not processed).
+
+        A log on an object store is not read here (that would download it on the client): it has no fixes, and
+        ``apply`` checks its overlap from the ego poses its processing records.
+        """
+        self.fixes[lg] = np.zeros((0, 3)) if lg.remote else read_gnss_fixes(lg.paths, self.config)
         gnss = gnss_overlap(self.hdmap, self.fixes[lg], self.margin_m)
         if gnss is None or gnss.fraction > 0:
             return None

@@ -201,10 +201,16 @@ def _fuse_and_infer(
     the inference schedule restarts at the new clock.
     """
     from mapcheck.logs.replay import open_log
+    from mapcheck.validate.remote import fetched
 
     st = stats.stages_s
-
-    with open_log(list(log.paths), config) as replay:
+    t_fetch = time.perf_counter()
+    if log.remote:  # its identity (metadata only) as of before the fetch: the store key and the result agree
+        log.sha256()
+    # A URL part is fetched here, where the log is replayed (a worker), into a temp folder removed afterwards.
+    with fetched(log.paths) as local, open_log(local.paths, config) as replay:
+        if log.remote:
+            st["fetch"] = time.perf_counter() - t_fetch
         stats.duration_s = float(replay.duration_s)
         next_ns: int | None = None
         last_ns: int | None = None
@@ -244,8 +250,9 @@ def _fuse_and_infer(
         if pending:
             yield from flush(pending)
         yield from flush([])  # what is still in flight
-        stats.records = [issue_dict(i) for i in replay.issues]
-        stats.issues = [f"{i.kind}: {i.message}" for i in replay.issues]
+        replay_issues = local.relabel_issues(replay.issues)  # naming the URLs, not the fetched copies
+        stats.records = [issue_dict(i) for i in replay_issues]
+        stats.issues = [f"{i.kind}: {i.message}" for i in replay_issues]
         why = replay.run_issues.skipped_summary("sweeps")
     if last_ns is None:
         raise LogError(f"the log has no usable lidar sweeps{': ' + why if why else ''}", where=log.name,
