@@ -109,12 +109,14 @@ def decide_step(map_path: Path, n_logs: int, n_frames: int) -> None:
     t0 = time.perf_counter()
     results = [_synthetic(rng, f"log{k:05d}.mcap", n_frames, lines) for k in range(n_logs)]
     t_make = time.perf_counter() - t0
+    evidence_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
     findings = run_decisions(hd, GridSpec(), results, Config.default(), DetectionRates())
     wall = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"decision step: {n_logs} logs x {n_frames} frames ({len(lines)} map lines): {wall:.1f} s, "
-          f"{len(findings)} findings; peak RSS {peak_mb:.0f} MB (evidence built in {t_make:.1f} s)")
+          f"{len(findings)} findings; peak RSS {peak_mb:.0f} MB ({evidence_mb:.0f} MB with the evidence built, "
+          f"in {t_make:.1f} s)")
 
 
 def main() -> None:

@@ -10,7 +10,8 @@ margin); stacked twins are measured against whichever twin lies nearest the dete
 left unmatched are kept as candidates for new lines. From the ego's trace (every sweep) it records where the
 ego drove over a map line in the line's direction and its lowest speed over the ``APPROACH_M`` before it.
 Memory grows with observations, not with log length
-of sweeps: one record per inference frame.
+of sweeps: one record per inference frame. Frames are integrated in batches (``mapcheck.changes.batch``: the
+lines in view and Algorithm 1's matches of many frames at once), with exactly the evidence of frame by frame.
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from mapcheck.changes.batch import FrameBatch, LineMeasure, LineTable, frame_batch
 from mapcheck.detect.association import associate
-from mapcheck.detect.bins import BIN_EDGES_M, bin_index, segment_range_m
-from mapcheck.detect.painted import line_offsets, painted_groups, shared_matches
-from mapcheck.detect.segments import Segment, mean_perp_distance, segments_to_array
+from mapcheck.detect.bins import BIN_EDGES_M, segment_range_m
+from mapcheck.detect.painted import SharedMatch, painted_groups, shared_of_pairs
+from mapcheck.detect.segments import Segment, mean_perp_distance
 from mapcheck.geo import SE2
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap.model import HDMap
@@ -72,7 +74,7 @@ class DetectionRates:
         return cls(tuple(rec), tuple(prec), "checkpoint")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FrameDetections:
     """One inference frame: the ego pose and the detected segments in the map frame."""
 
@@ -84,7 +86,7 @@ class FrameDetections:
     moving_xyv: tuple[tuple[float, float, float, float, float], ...] = ()  # moving vehicles (id, x, y, vx, vy)
 
 
-@dataclass
+@dataclass(slots=True)
 class Observation:
     """A map line inside the reliable field of view in one frame, and what was detected on it."""
 
@@ -101,7 +103,7 @@ class Observation:
     via_line_id: int | None = None  # the detection was matched to this line of the same painted line
 
 
-@dataclass
+@dataclass(slots=True)
 class Candidate:
     """An unmatched detection (map frame), kept for new-line clustering."""
 
@@ -111,7 +113,7 @@ class Candidate:
     score: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Crossing:
     """The ego drove over a map stop line in its direction; ``min_speed_mps`` over the approach before it."""
 
@@ -122,6 +124,7 @@ class Crossing:
 
 APPROACH_M = 15.0  # the stretch before a line over which a stop would show
 MAX_PAIR_S = 1.5  # two sightings of a moving vehicle this close in time bracket a crossing
+BATCH_FRAMES = 256  # frames integrated at once (changes/batch.py); bounds the batch's arrays
 
 
 def _line_axes(seg: FloatArray) -> tuple[FloatArray, FloatArray, float]:
@@ -205,6 +208,9 @@ class EvidenceAccumulator:
             [Segment.from_polyline(self.hdmap.stop_lines[i].xy_m).as_array() for i in self._ids]
         ).reshape(-1, 2, 2)
         self.painted = painted_groups(self._map_segs)  # per-lane and stacked lines that are one painted line
+        self._lines = LineTable.of(self._map_segs)
+        self._measures = [LineMeasure.of(seg) for seg in self._map_segs]
+        self._grouped = [len(self.painted.members[g]) > 1 for g in self.painted.label.tolist()]
         self._seg_min, self._seg_max = self._map_segs.min(axis=1), self._map_segs.max(axis=1)
         for i in self._ids:
             self.observations.setdefault(i, [])
@@ -226,50 +232,75 @@ class EvidenceAccumulator:
 
     def add_frame(self, frame: FrameDetections) -> None:
         """Integrate one frame."""
-        self.poses.append((frame.log, frame.stamp_ns, frame.map_T_ego))
-        if frame.stopped_xyh:
-            self.stopped[(frame.log, frame.stamp_ns)] = frame.stopped_xyh
-        self._vehicle_crossings(frame)
-        visible, rng = self.in_view(self._map_segs, frame.map_T_ego)
-        vis_idx = np.flatnonzero(visible)
-        det = segments_to_array(list(frame.detections))
-        # Detections near a line seen only partly (outside the reliable view) are neither matches nor new.
-        near_any = np.zeros(len(det), dtype=bool)
-        result = associate(
-            self._map_segs[vis_idx],
-            det,
-            angle_thresh_deg=self.angle_thresh_deg,
-            margin_m=1.0,
-            max_dist_m=self.search_margin_m,
-        )
-        matched = result.match_of_gt()
-        shared = shared_matches(
-            self._map_segs[vis_idx], det, result, self.painted.label[vis_idx], self.angle_thresh_deg,
-            self.search_margin_m,
-        )
-        bins = bin_index(rng[vis_idx], BIN_EDGES_M)
-        for k, gi in enumerate(vis_idx):
-            sid = self._ids[int(gi)]
-            obs = Observation(frame.log, frame.stamp_ns, int(bins[k]), float(rng[gi]))
-            if k in matched:
-                self._record(obs, int(gi), det[matched[k].pred_index])
-            elif k in shared:
-                self._record(obs, int(gi), shared[k].piece)
-                obs.via_line_id = self._ids[int(vis_idx[shared[k].via_index])]
-            obs.traffic_stop = self._traffic_stops(int(gi), frame.stopped_xyh)
-            self.observations[sid].append(obs)
-        hidden = np.flatnonzero(~visible)
-        if len(hidden) and len(det):
-            partial = associate(
-                self._map_segs[hidden], det, angle_thresh_deg=self.angle_thresh_deg, margin_m=1.0, max_dist_m=1.0
-            )
-            for m in partial.matches:
-                near_any[m.pred_index] = True
-        for j in result.unmatched_pred:
-            if near_any[j]:
-                continue
-            seg = frame.detections[j]
-            self.candidates.append(Candidate(frame.log, frame.stamp_ns, det[j].copy(), float(seg.score)))
+        self.add_frames([frame])
+
+    def add_frames(self, frames: Sequence[FrameDetections]) -> None:
+        """Integrate many frames in order; in batches of BATCH_FRAMES, the same evidence as frame by frame."""
+        for start in range(0, len(frames), BATCH_FRAMES):
+            self._add_batch(frames[start : start + BATCH_FRAMES])
+
+    def _add_batch(self, frames: Sequence[FrameDetections]) -> None:
+        for f in frames:
+            self.poses.append((f.log, f.stamp_ns, f.map_T_ego))
+            if f.stopped_xyh:
+                self.stopped[(f.log, f.stamp_ns)] = f.stopped_xyh
+            if f.moving_xyv:
+                self._vehicle_crossings(f)
+        b = frame_batch(self._lines, [f.map_T_ego for f in frames], [f.detections for f in frames], self.spec,
+                        self.max_range_m, self.angle_thresh_deg, self.search_margin_m)
+        for k, f in enumerate(frames):
+            self._integrate(f, b, k)
+
+    def _integrate(self, frame: FrameDetections, b: FrameBatch, k: int) -> None:
+        """Frame ``k`` of batch ``b``: an observation per line in view, a candidate per unexplained detection."""
+        v0, v1, d0, d1 = b.vis_start[k], b.vis_start[k + 1], b.det_start[k], b.det_start[k + 1]
+        vis = b.vis_line[v0:v1]
+        det = b.det[d0:d1]
+        matched = b.matches[k]
+        if matched is None:  # rounding could decide: Algorithm 1 itself
+            result = associate(self._map_segs[vis], det.copy(), angle_thresh_deg=self.angle_thresh_deg, margin_m=1.0,
+                               max_dist_m=self.search_margin_m)
+            matched = {vis[m.gt_index]: d0 + m.pred_index for m in result.matches}
+        shared = self._shared(vis, det, matched, d0)
+        for pos, gi in enumerate(vis):
+            obs = Observation(frame.log, frame.stamp_ns, b.vis_bin[v0 + pos], b.vis_range_m[v0 + pos])
+            j = matched.get(gi)
+            if j is not None:
+                self._record(obs, gi, b.det[j])
+            elif pos in shared:
+                self._record(obs, gi, shared[pos].piece)
+                obs.via_line_id = self._ids[vis[shared[pos].via_index]]
+            if frame.stopped_xyh:
+                obs.traffic_stop = self._traffic_stops(gi, frame.stopped_xyh)
+            self.observations[self._ids[gi]].append(obs)
+        taken = set(matched.values())
+        free = [j for j in range(d0, d1) if j not in taken]
+        if free and len(vis) < len(self._ids):
+            # Detections near a line seen only partly (outside the reliable view) are neither matches nor new.
+            near = b.near_hidden[k]
+            if near is None:
+                hidden = np.setdiff1d(np.arange(len(self._ids)), vis)
+                partial = associate(self._map_segs[hidden], det.copy(), angle_thresh_deg=self.angle_thresh_deg,
+                                    margin_m=1.0, max_dist_m=1.0)
+                near = {d0 + m.pred_index for m in partial.matches}
+            free = [j for j in free if j not in near]
+        for j in free:
+            score = float(frame.detections[j - d0].score)
+            self.candidates.append(Candidate(frame.log, frame.stamp_ns, b.det[j].copy(), score))
+
+    def _shared(self, vis: list[int], det: FloatArray, matched: dict[int, int], d0: int) -> dict[int, SharedMatch]:
+        """Lines in view left unmatched that a detection matched to a line of their painted line covers."""
+        if not matched or len(matched) == len(vis):
+            return {}
+        unmatched = [pos for pos, gi in enumerate(vis) if gi not in matched]
+        if not any(self._grouped[vis[pos]] for pos in unmatched):
+            return {}
+        labels = self.painted.label[vis]
+        pairs = [(pos, matched[gi] - d0) for pos, gi in enumerate(vis) if gi in matched]
+        if not {int(labels[p]) for p in unmatched} & {int(labels[p]) for p, _ in pairs}:
+            return {}
+        return shared_of_pairs(self._map_segs[vis], det, pairs, unmatched, labels, self.angle_thresh_deg,
+                               self.search_margin_m)
 
     def _record(self, obs: Observation, k: int, d: FloatArray) -> None:
         """Fill ``obs`` of map line ``k`` (index into ``_ids``) with the detection ``d`` ((2, 2) map frame).
@@ -277,11 +308,12 @@ class EvidenceAccumulator:
         Offsets and angle are measured against the line, or against the stacked twin of its painted line
         that lies nearest the detection: one painted line drawn twice is "here" when the paint is on either.
         """
-        refs = [k, *self.painted.twins[k]]
-        ref = min(refs, key=lambda r: (float(mean_perp_distance(d[None], self._map_segs[r][None])[0, 0]), r))
+        twins = self.painted.twins[k]
+        ref = k if not twins else min(
+            [k, *twins], key=lambda r: (float(mean_perp_distance(d[None], self._map_segs[r][None])[0, 0]), r)
+        )
         obs.matched = True
-        obs.perp_offset_m, obs.along_offset_m, _ = line_offsets(self._map_segs[ref], d)
-        obs.angle_deg = signed_angle_deg(self._map_segs[ref], d)
+        obs.perp_offset_m, obs.along_offset_m, obs.angle_deg = self._measures[ref].measure(d)
         obs.detection = d.copy()
 
     def _traffic_stops(self, k: int, stopped: Sequence[tuple[float, float, float]]) -> bool:
@@ -340,10 +372,6 @@ class EvidenceAccumulator:
             for t_s, v in line_crossings(trace, seg, self.hdmap.stop_lines[sid].heading_rad):
                 self.crossings[sid].append(Crossing(log, int(round(t_s * 1e9)), v))
 
-    def add_frames(self, frames: Sequence[FrameDetections]) -> None:
-        """Integrate many frames in order."""
-        for f in frames:
-            self.add_frame(f)
 
 
 def signed_angle_deg(ref: FloatArray, seg: FloatArray) -> float:

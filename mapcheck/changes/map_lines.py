@@ -90,7 +90,8 @@ def _moved(
     med = float(np.median(perps))
     consistent = [o for o in away if abs(perp_at_centre(o) - med) <= p.max_offset_spread_m]
     spread = float(np.median(np.abs(perps - med)))
-    moved_mask = [o in consistent for o in obs]
+    ids = {id(o) for o in consistent}
+    moved_mask = [id(o) in ids for o in obs]  # as `o in consistent`, without comparing every pair
     p_moved = posterior([o.bin for o in obs], moved_mask, rates)
     # Worn paint that moved: rarely detected, but always at one offset, never here, and traffic stops there.
     worn_moved = (

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from mapcheck.changes.batch import PoseIndex, line_in_view
 from mapcheck.changes.evidence import (
     Candidate,
     DetectionRates,
@@ -26,20 +27,22 @@ def new_findings(acc: EvidenceAccumulator, rates: DetectionRates, p: DecisionPar
     """Clusters of unmatched detections that pass the presence test where their place was in view."""
     new: list[Finding] = []
     cands = acc.candidates
+    index: PoseIndex | None = None
     for members in _cluster(cands, p):
         frames = {(cands[i].log, cands[i].stamp_ns) for i in members}
         if len(frames) < p.min_cluster_frames:
             continue
         geom = _cluster_geometry(cands, members)
-        seen_bins: list[int] = []
+        if index is None:
+            index = PoseIndex([pose for _, _, pose in acc.poses])
+        seen, rng = line_in_view(geom, index, acc.spec, acc.max_range_m)  # the poses of acc.in_view, in order
+        seen_bins: list[int] = bin_index(rng, BIN_EDGES_M).tolist()
         seen_det: list[bool] = []
         waits = 0
-        for log, stamp, pose in acc.poses:
-            vis, rng = acc.in_view(geom[None], pose)
-            if vis[0]:
-                seen_bins.append(int(bin_index(rng, BIN_EDGES_M)[0]))
-                seen_det.append((log, stamp) in frames)
-                waits += vehicle_waiting(geom, None, acc.stopped.get((log, stamp), ()))
+        for k in seen.tolist():
+            log, stamp, _ = acc.poses[k]
+            seen_det.append((log, stamp) in frames)
+            waits += vehicle_waiting(geom, None, acc.stopped.get((log, stamp), ()))
         if len(seen_bins) < p.min_observations:
             continue
         prob = posterior(seen_bins, seen_det, rates, worn=False)
@@ -168,19 +171,32 @@ def distinct_new(new: list[Finding], findings: dict[int, Finding], p: DecisionPa
 
 
 def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:
-    """Greedy, deterministic clustering of candidate segments by midpoint and orientation."""
+    """Greedy, deterministic clustering of candidate segments by midpoint and orientation.
+
+    In midpoint order, each candidate joins the nearest cluster centre within ``cluster_radius_m`` and
+    ``cluster_angle_deg`` (the lowest on a tie), else starts a cluster; a centre is its members' mean midpoint.
+    Centres are kept in square cells a radius wide, so only the 3 x 3 cells around a candidate are searched.
+    """
     if not cands:
         return []
     segs = np.array([c.segment for c in cands])
     mids = segs.mean(axis=1)
     ori = np.mod(np.arctan2(segs[:, 1, 1] - segs[:, 0, 1], segs[:, 1, 0] - segs[:, 0, 0]), np.pi)
     order = np.lexsort((mids[:, 1], mids[:, 0]))
-    label = -np.ones(len(cands), dtype=np.int64)
     clusters: list[list[int]] = []
     centers: list[tuple[FloatArray, float]] = []
+    cell_m = max(p.cluster_radius_m, 1e-9) * (1.0 + 1e-9)
+    cells: dict[tuple[int, int], set[int]] = {}
+
+    def cell(xy: FloatArray) -> tuple[int, int]:
+        return math.floor(float(xy[0]) / cell_m), math.floor(float(xy[1]) / cell_m)
+
     for i in order:
         best, best_d = -1, math.inf
-        for k, (c, o) in enumerate(centers):
+        cx, cy = cell(mids[i])
+        near = sorted(k for dx in (-1, 0, 1) for dy in (-1, 0, 1) for k in cells.get((cx + dx, cy + dy), ()))
+        for k in near:
+            c, o = centers[k]
             d = float(np.hypot(*(mids[i] - c)))
             da = abs((ori[i] - o + math.pi / 2) % math.pi - math.pi / 2)
             if d <= p.cluster_radius_m and math.degrees(da) <= p.cluster_angle_deg and d < best_d:
@@ -188,11 +204,12 @@ def _cluster(cands: Sequence[Candidate], p: DecisionParams) -> list[list[int]]:
         if best < 0:
             clusters.append([int(i)])
             centers.append((mids[i].copy(), float(ori[i])))
-            label[i] = len(clusters) - 1
+            cells.setdefault(cell(mids[i]), set()).add(len(centers) - 1)
         else:
             clusters[best].append(int(i))
-            members = clusters[best]
-            centers[best] = (mids[members].mean(axis=0), centers[best][1])
+            cells[cell(centers[best][0])].discard(best)
+            centers[best] = (mids[clusters[best]].mean(axis=0), centers[best][1])
+            cells.setdefault(cell(centers[best][0]), set()).add(best)
     return clusters
 
 

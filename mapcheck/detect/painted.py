@@ -264,19 +264,34 @@ def shared_matches(
     Keyed by ground-truth index; the detection must have been matched to a line of the same group (``label``,
     (N,)) and cover this one (``cover``); the nearest such detection wins (ties: lowest detection index).
     """
-    by_group: dict[int, list[Match]] = {}
-    for m in result.matches:
-        by_group.setdefault(int(label[m.gt_index]), []).append(m)
+    pairs = [(m.gt_index, m.pred_index) for m in result.matches]
+    return shared_of_pairs(gt, det, pairs, result.unmatched_gt, label, angle_thresh_deg, max_dist_m, min_cover)
+
+
+def shared_of_pairs(
+    gt: FloatArray,
+    det: FloatArray,
+    pairs: Sequence[tuple[int, int]],
+    unmatched_gt: Sequence[int],
+    label: IntArray,
+    angle_thresh_deg: float,
+    max_dist_m: float,
+    min_cover: float = MIN_COVER,
+) -> dict[int, SharedMatch]:
+    """``shared_matches`` from Algorithm 1's (gt, pred) ``pairs`` (in ground-truth order) and ``unmatched_gt``."""
+    by_group: dict[int, list[tuple[int, int]]] = {}
+    for g, j in pairs:
+        by_group.setdefault(int(label[g]), []).append((g, j))
     out: dict[int, SharedMatch] = {}
-    for k in result.unmatched_gt:
+    for k in unmatched_gt:
         best: tuple[float, int, SharedMatch] | None = None
-        for m in by_group.get(int(label[k]), []):
-            c = cover(gt[k], det[m.pred_index], angle_thresh_deg, max_dist_m, min_cover)
-            if c is None or (best is not None and (c[0], m.pred_index) >= best[:2]):
+        for g, j in by_group.get(int(label[k]), []):
+            c = cover(gt[k], det[j], angle_thresh_deg, max_dist_m, min_cover)
+            if c is None or (best is not None and (c[0], j) >= best[:2]):
                 continue
             perp, along, overlap = line_offsets(gt[k], c[2])
-            mt = Match(k, m.pred_index, c[0], c[1], perp, along, overlap)
-            best = (c[0], m.pred_index, SharedMatch(mt, c[2], m.gt_index))
+            mt = Match(k, j, c[0], c[1], perp, along, overlap)
+            best = (c[0], j, SharedMatch(mt, c[2], g))
         if best is not None:
             out[k] = best[2]
     return out
