@@ -43,6 +43,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "base_frame": "base_link",
         "lidar_extrinsic": "",  # "" = from /tf_static; else "x,y,z,roll_deg,pitch_deg,yaw_deg" base_link -> lidar
         "prefetch": True,  # replay in a second process, overlapping fusion (logs/prefetch.py); same frames
+        "camera_hz": 0.0,  # images used per camera and second of log time (0: every image)
     },
     "grid": {
         "resolution_m": 0.26,
@@ -72,6 +73,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "moved_threshold_m": 0.5,
         "max_range_m": 50.0,
         "overlap_inference": True,  # run the network on a second thread while the next batch is fused
+        "snapshot_every_s": 5.0,  # log seconds between the frames whose PNG snapshot is kept (0: every frame)
     },
 }
 
@@ -143,6 +145,8 @@ BOUNDS: dict[tuple[str, str], Bound] = {
     ("validate", "inference_hz"): _pos(1000.0),  # above 1 kHz the schedule period rounds to 0 ns
     ("validate", "moved_threshold_m"): _pos(),
     ("validate", "max_range_m"): _pos(),
+    ("validate", "snapshot_every_s"): _nonneg(),
+    ("logs", "camera_hz"): _nonneg(1000.0),
 }
 
 # A grid above this many cells is refused on load, before anything allocates (the checkpoint loader's limit too).

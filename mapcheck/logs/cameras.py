@@ -112,8 +112,10 @@ class _Pending:
 class CameraFeed:
     """The replay's camera state: latest calibration per camera, images waiting for their frame, issues."""
 
-    def __init__(self, cameras: tuple[CameraTopics, ...], issues: IssueLog, base_frame: str) -> None:
+    def __init__(self, cameras: tuple[CameraTopics, ...], issues: IssueLog, base_frame: str,
+                 min_interval_ns: int = 0) -> None:
         self.cameras = {c.name: c for c in cameras}
+        self.min_interval_ns = min_interval_ns  # [logs] camera_hz: an image this soon after the last used is skipped
         self.issues = issues
         self.base_frame = base_frame
         self.models: dict[str, tuple[CameraModel, str]] = {}
@@ -147,13 +149,17 @@ class CameraFeed:
         self.pending[name].append(_Pending(adapters.stamp_ns(msg, log_ns), log_ns, msg, msgtype))
 
     def take(self, stamp_ns: int, tree: TfTree, track: PoseTrack) -> dict[str, CameraImage]:
-        """The newest image of each camera stamped at or before ``stamp_ns`` (and after the last one taken)."""
+        """The newest image of each camera stamped at or before ``stamp_ns`` and after the last one taken.
+
+        An image less than ``min_interval_ns`` after the last one taken is skipped, and never decoded.
+        """
         out: dict[str, CameraImage] = {}
         for name, queue in self.pending.items():
             chosen = None
             while queue and queue[0].stamp_ns <= stamp_ns:
                 chosen = queue.popleft()
-            if chosen is None or chosen.stamp_ns <= self.used_ns.get(name, -1):
+            last = self.used_ns.get(name)
+            if chosen is None or (last is not None and chosen.stamp_ns < last + max(self.min_interval_ns, 1)):
                 continue
             self.used_ns[name] = chosen.stamp_ns
             image = self._image(name, chosen, tree, track)

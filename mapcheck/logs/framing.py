@@ -51,7 +51,9 @@ class _Framer:
         self.scale = 0.0
         self.extrinsic_warned = False
         self.static_extrinsics: dict[str, SE3] = {}
-        self.cameras = CameraFeed(replay.roles.cameras, self.issues, replay.base_frame_id) if decode else None
+        hz = float(replay.config.get("logs", "camera_hz"))
+        self.cameras = CameraFeed(replay.roles.cameras, self.issues, replay.base_frame_id,
+                                  int(1e9 / hz) if hz > 0 else 0) if decode else None
 
     # -- inputs -----------------------------------------------------------------------------------------------
     def lidar(self, src: Any, raw: Any, msgtype: str, log_ns: int, start: int | None, end: int | None) -> None:

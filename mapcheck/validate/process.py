@@ -268,7 +268,8 @@ def process_log(
 ) -> LogResult:
     """Detections (map frame) of one log at ``validate.inference_hz``.
 
-    A PNG snapshot per frame goes to ``snapshot_dir``, not into memory, so memory stays flat in log length.
+    A PNG snapshot per ``validate.snapshot_every_s`` of log time goes to ``snapshot_dir``, not into memory, so
+    memory stays flat in log length.
     A log that cannot be replayed (LogError) gives a result with no frames and a ``log_unreadable`` issue, and
     one too short for an inference frame a ``no_inference_frame`` issue: the run goes on without them.
     """
@@ -278,6 +279,8 @@ def process_log(
     snaps: dict[int, Path] = {}
     snapshot_dir.mkdir(parents=True, exist_ok=True)
     issues: list[dict[str, Any]] = []
+    snap_every_ns = int(float(config.get("validate", "snapshot_every_s")) * 1e9)
+    last_snap_ns = -(1 << 62)
     try:
         for g, prob, segs in iter_predictions(log, predictor, config, stats, progress):
             t0 = time.perf_counter()
@@ -285,8 +288,10 @@ def process_log(
             dets = tuple(s.transformed(pose, "map") for s in segs)
             frames.append(FrameDetections(log.name, g.stamp_ns, pose, dets, stats.stopped.pop(g.stamp_ns, ()),
                                           stats.moving.pop(g.stamp_ns, ())))
-            snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
-            snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
+            if g.stamp_ns - last_snap_ns >= snap_every_ns:  # the store keeps one snapshot per this much log time
+                snaps[g.stamp_ns] = snapshot_dir / f"{g.stamp_ns}.png"
+                snaps[g.stamp_ns].write_bytes(snapshot_png(g, prob, segs))
+                last_snap_ns = g.stamp_ns
             stats.stages_s["lines"] += time.perf_counter() - t0
     except LogError as exc:  # this log is skipped with its reason; the other logs go on
         frames, snaps = [], {}

@@ -241,7 +241,8 @@ def _decide_and_report(
         inputs=_inputs(logs, results, map_path, map_sha, screen, predictor.checkpoint.meta),
         model=_model_doc(predictor.checkpoint.path.name, model_sha, rates),
         config_hash=cfg.digest(),
-        snapshots=_decisive_snapshots(findings, [*kept, *earlier.earlier]),
+        snapshots=_decisive_snapshots(findings, [*kept, *earlier.earlier],
+                                      int(max(float(cfg.get("validate", "snapshot_every_s")), 1.0) * 1e9)),
         extra=extra,
         gpkg=GpkgExtras(
             [(r.log, f.stamp_ns, d.as_array()) for r in kept for f in r.frames for d in f.detections],
@@ -296,15 +297,19 @@ def _timing(logs: Sequence[LogInput], ordered: Sequence[LogResult], t_decide: fl
     }
 
 
-def _decisive_snapshots(findings: Sequence[Finding], results: Sequence[LogResult]) -> dict[str, bytes]:
-    """The PNG of the first decisive frame of each moved, missing or new finding, by finding key."""
+def _decisive_snapshots(findings: Sequence[Finding], results: Sequence[LogResult],
+                        within_ns: int = 10**10) -> dict[str, bytes]:
+    """The PNG nearest the first decisive frame (same log, within ``within_ns``) of each change, by finding key."""
     decisive: dict[str, bytes] = {}
-    snaps = {(r.log, s): png for r in results for s, png in r.snapshots.items()}
+    snaps: dict[str, list[tuple[int, Path]]] = {}
+    for r in results:
+        snaps.setdefault(r.log, []).extend(r.snapshots.items())
     for k, f in enumerate(findings):
         key = str(f.stop_line_id) if f.stop_line_id is not None else f"new-{k}"
-        for frame in f.decisive_frames[:1]:
-            if f.finding in ("moved", "missing", "new") and frame in snaps:
-                decisive[key] = snaps[frame].read_bytes()
+        for log, stamp in f.decisive_frames[:1]:
+            near = [(abs(s - stamp), s, png) for s, png in snaps.get(log, []) if abs(s - stamp) <= within_ns]
+            if f.finding in ("moved", "missing", "new") and near:
+                decisive[key] = min(near)[2].read_bytes()
     return decisive
 
 

@@ -157,3 +157,16 @@ def test_camera_models_project_their_own_rays_back_onto_the_pixels(distortion: s
     rays = model.rays(u.astype(float), v.astype(float))
     pu, pv, ok = model.project(rays * 7.0)
     assert ok.all() and np.abs(pu - u.ravel()).max() < 0.05 and np.abs(pv - v.ravel()).max() < 0.05
+
+
+def test_camera_hz_uses_and_decodes_only_that_many_images_per_second(tmp_path: Path) -> None:
+    path = write_camera_log(tmp_path / "drive.mcap", n=12)  # one image per sweep, 10 Hz, 1.1 s
+
+    def stamps(hz: float) -> list[int]:
+        cfg = Config({**Config.default().values, "logs": {**Config.default().values["logs"], "camera_hz": hz}})
+        with open_log([path], cfg) as replay:
+            return [im.stamp_ns for f in replay.frames(prefetch=False) for im in f.images.values()]
+
+    every, two = stamps(0.0), stamps(2.0)
+    assert len(every) == 12
+    assert two == [every[0], every[5], every[10]]  # 0, 0.5 and 1.0 s
