@@ -14,6 +14,7 @@ RD=${REALDATA:-../shared/realdata}
 DUR=${DUR:-60}
 EPOCHS=${EPOCHS:-8}
 INIT=${INIT:-mapcheck/data/stopline_default}
+DRIVE_FLAGS=${DRIVE_FLAGS:-}  # e.g. "--lidar vlp32c --camera front --no-ground-layers": the sensors of the drives
 # map:world seed:drives
 TRAIN_MAPS=${TRAIN_MAPS:-"utadl_carla_Town01:1:3 utadl_carla_Town03:1:3 wato_carla_Town10HD_with_regulatory:1:3 \
 utadl_tartu_roosi:1:3 utadl_tartu_demo_l:1:3 autoware_core_pr327_traffic_sign_kashiwanoha:1:2 \
@@ -31,7 +32,7 @@ drives() {  # dir seed n
   local k
   for k in $(seq 1 "$3"); do
     [ -f "$1/drive$k.mcap" ] || $MC simulate drive "$1" --duration "$DUR" --seed $(($2 * 100 + k)) --passes 2 \
-      --out "$1/drive$k.mcap" --quiet > /dev/null
+      $DRIVE_FLAGS --out "$1/drive$k.mcap" --quiet > /dev/null
   done
 }
 sim_map() {  # name:seed:n

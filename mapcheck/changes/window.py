@@ -4,11 +4,12 @@ The evidence of each night (the logs of one UTC date of log time) is accumulated
 over the nights since the last night whose own evidence decisively contradicts the newest decisive night (the
 map or the street changed in between): e.g. nights that confirm a line, then nights that find it missing, give
 "missing" from the later nights alone. With no night decisive on its own, all nights of the window decide
-together. A new line is tested over the nights since its first detection (a line painted last week is not
-diluted by the weeks before), and is dropped when the nights after its last detection looked at its place often
-enough to say it is gone. Each change says the night it first appeared (``Finding.first_appeared``): the first
-night whose own evidence shows it, else the first night of the evidence that decides it. One night decides
-exactly as ``decide`` does.
+together. A new line is tested over the nights since about its first detection (from the nearest of the suffix
+starts 0, N-8, N-4, N-2, N-1 at or before it, so a line painted last week is not diluted by the weeks before and
+the cost grows with log N decisions), and is dropped when the nights after its last detection looked at its
+place often enough to say it is gone. Each change says the night it first appeared (``Finding.first_appeared``):
+the first night whose own evidence shows it, else the first night of the evidence that decides it. One night
+decides exactly as ``decide`` does.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from mapcheck.changes.batch import PoseIndex, line_in_view
 from mapcheck.changes.decide import decide
 from mapcheck.changes.evidence import DetectionRates, EvidenceAccumulator
 from mapcheck.changes.findings import DecisionParams, Finding
@@ -94,7 +96,9 @@ def decide_over_nights(
             shown = [n for n in range(start, len(names)) if statuses[n] == f.finding]
             f = _appeared(f, names[shown[0]] if shown else _first_night(f, names[start]))
         lines.append(f)
-    new = _new_lines(nights, at, lines, rates, p)
+    starts = sorted({0, *(len(nights) - 2**j for j in range(len(nights).bit_length()) if 2**j < len(nights)),
+                     *(k for k in decided)})
+    new = _new_lines(nights, at, starts, lines, rates, p)
     return lines + place_new(suffixes[0], new)
 
 
@@ -114,15 +118,17 @@ def _centre(f: Finding) -> tuple[float, float]:
 
 
 def _new_lines(nights: Sequence[tuple[str, EvidenceAccumulator]], at: Callable[[int], list[Finding]],
-               lines: Sequence[Finding], rates: DetectionRates, p: DecisionParams) -> list[Finding]:
-    """Each new line from the suffix that starts at its first night of detections, unless later nights saw it gone."""
+               starts: Sequence[int], lines: Sequence[Finding], rates: DetectionRates, p: DecisionParams
+               ) -> list[Finding]:
+    """Each new line from the latest suffix start at or before its first detection, unless later nights saw it gone."""
     names = [n for n, _ in nights]
     taken = [_centre(f) for f in lines if f.finding == "moved" and f.observed_xy_m is not None]
     out: list[Finding] = []
-    for k in range(len(nights)):
+    for i, k in enumerate(starts):
+        upto = names[starts[i + 1]] if i + 1 < len(starts) else "9999-99-99"
         for f in at(k):
-            if f.finding != "new" or f.first_seen_ns is None or night_of_ns(f.first_seen_ns) != names[k]:
-                continue  # each new line is taken from the suffix that starts where its detections start
+            if f.finding != "new" or f.first_seen_ns is None or not night_of_ns(f.first_seen_ns) < upto:
+                continue  # a line first detected later is taken from a later (tighter) suffix
             c = _centre(f)
             if any(math.dist(c, t) <= p.cluster_radius_m for t in taken):
                 continue  # the new place of a moved line, or found again from a longer suffix
@@ -130,7 +136,7 @@ def _new_lines(nights: Sequence[tuple[str, EvidenceAccumulator]], at: Callable[[
             if _gone_since(f, night_of_ns(f.last_seen_ns), nights, rates, p):
                 continue
             taken.append(c)
-            out.append(_appeared(replace(f, intersection_id=""), names[k]))
+            out.append(_appeared(replace(f, intersection_id=""), night_of_ns(f.first_seen_ns)))
     return out
 
 
@@ -141,12 +147,10 @@ def _gone_since(f: Finding, last: str, nights: Sequence[tuple[str, EvidenceAccum
     geom = np.asarray(f.observed_xy_m)[[0, -1]]
     bins: list[int] = []
     for night, acc in nights:
-        if night <= last:
+        if night <= last or not acc.poses:
             continue
-        for _, _, pose in acc.poses:
-            vis, rng = acc.in_view(geom[None], pose)
-            if vis[0]:
-                bins.append(int(bin_index(rng, BIN_EDGES_M)[0]))
+        _, rng = line_in_view(geom, PoseIndex([pose for _, _, pose in acc.poses]), acc.spec, acc.max_range_m)
+        bins += [int(b) for b in bin_index(rng, BIN_EDGES_M)]
     if len(bins) < p.min_observations:
         return False
     return posterior(bins, [False] * len(bins), rates, worn=False) < 1.0 - p.decide_p
