@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/bench_fleet.py [--logs 4] [--duration 30] [--decide-logs 10000]
         [--frames-per-log 60] [--work build/bench_fleet] [--skip-speedup]
 
-1. Speed-up: `validate` of ``--logs`` simulated drives with ``--workers 1`` and ``--workers 2`` (fresh stores).
+1. Speed-up: `validate` of ``--logs`` simulated drives on Dask clusters of 1 and 2 one-core workers (one torch
+   thread, no replay process, no inference thread; fresh stores), and beside them the in-process run (both cores)
+   and ``--workers 2``.
 2. Overhead per log: a trivial Dask task's round trip on a local cluster, and writing + reading back one log's
    evidence in the store.
 3. Store size per log hour, from the entries of step 1.
@@ -48,22 +50,45 @@ def _town(work: Path, n_logs: int, duration_s: float) -> tuple[Path, list[Path]]
     return work / "world" / "map.osm", logs
 
 
+def _one_core(cfg: Config) -> Config:
+    d = cfg.values
+    return Config({**d, "model": {**d["model"], "threads": 1}, "logs": {**d["logs"], "prefetch": False},
+                   "validate": {**d["validate"], "overlap_inference": False}})
+
+
 def speedup(work: Path, map_path: Path, logs: list[Path]) -> None:
+    """Dask workers of one core each, 1 -> 2 (a cluster started beforehand), and the in-process run beside."""
+    from distributed import LocalCluster
+
+    inputs = [LogInput((p,)) for p in logs]
     walls = {}
     for workers in (1, 2):
         store = work / f"store_w{workers}"
         shutil.rmtree(store, ignore_errors=True)
-        t0 = time.perf_counter()
-        validate([LogInput((p,)) for p in logs], map_path, work / f"report_w{workers}", store=store, workers=workers)
-        walls[workers] = time.perf_counter() - t0
-    print(f"validate {len(logs)} logs: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s, "
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",  # type: ignore[no-untyped-call]
+                          dashboard_address=None, silence_logs=50) as cluster:
+            t0 = time.perf_counter()
+            validate(inputs, map_path, work / f"report_w{workers}", store=store, config=_one_core(Config.default()),
+                     scheduler=cluster.scheduler_address)
+            walls[workers] = time.perf_counter() - t0
+    shutil.rmtree(work / "store_serial", ignore_errors=True)
+    t0 = time.perf_counter()
+    validate(inputs, map_path, work / "report_serial", store=work / "store_serial")
+    serial = time.perf_counter() - t0
+    shutil.rmtree(work / "store_local2", ignore_errors=True)
+    t0 = time.perf_counter()
+    validate(inputs, map_path, work / "report_local2", store=work / "store_local2", workers=2)
+    local2 = time.perf_counter() - t0
+    print(f"validate {len(logs)} logs on one-core Dask workers: 1 worker {walls[1]:.1f} s, 2 workers {walls[2]:.1f} s, "
           f"speed-up {walls[1] / walls[2]:.2f}x")
+    print(f"in process (--workers 1, both cores: replay process + inference thread) {serial:.1f} s; --workers 2 "
+          f"(local cluster, started in the run) {local2:.1f} s: {serial / local2:.2f}x")
     entries = list(EvidenceStore(work / "store_w1").entries())
     size = sum(e.size_bytes for e in entries)
-    size += sum(f.stat().st_size for f in (work / "store_w1" / "snapshots").rglob("*.png"))
+    snaps = sum(f.stat().st_size for f in (work / "store_w1" / "snapshots").rglob("*.png"))
     hours = sum(e.duration_s for e in entries) / 3600
-    print(f"store: {len(entries)} logs, {hours * 60:.1f} min of log, {size / 1e6:.2f} MB with snapshots "
-          f"= {size / 1e6 / hours:.0f} MB per log hour")
+    print(f"store: {len(entries)} logs, {hours * 60:.1f} min of log, evidence {size / 1e6:.2f} MB + snapshots "
+          f"{snaps / 1e6:.2f} MB = {size / 1e6 / hours:.1f} + {snaps / 1e6 / hours:.0f} MB per log hour")
 
 
 def overhead(work: Path) -> None:
