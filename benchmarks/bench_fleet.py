@@ -1,7 +1,7 @@
 """Fleet-scale figures: worker speed-up, per-log scheduling and store overhead, store size, and the decision step.
 
     .venv/bin/python benchmarks/bench_fleet.py [--logs 4] [--duration 30] [--decide-logs 10000]
-        [--frames-per-log 60] [--work build/bench_fleet] [--skip-speedup]
+        [--frames-per-log 60] [--decide-nights 1] [--work build/bench_fleet] [--skip-speedup]
 
 1. Speed-up: `validate` of ``--logs`` simulated drives on Dask clusters of 1 and 2 one-core workers (one torch
    thread, no replay process, no inference thread; fresh stores), and beside them the in-process run (both cores)
@@ -34,7 +34,7 @@ from mapcheck.sim.synth import simulate_world
 from mapcheck.validate.inputs import LogInput
 from mapcheck.validate.process import LogResult
 from mapcheck.validate.resultdoc import result_doc
-from mapcheck.validate.run import run_decisions, validate
+from mapcheck.validate.run import run_decisions, validate, window_decisions
 from mapcheck.validate.store import EvidenceStore
 
 
@@ -114,32 +114,43 @@ def overhead(work: Path) -> None:
           f"(60 frames)")
 
 
-def _synthetic(rng: np.random.Generator, name: str, n_frames: int, lines: np.ndarray) -> LogResult:
-    """A log's evidence: the ego at random places, detections of the map lines within 40 m (jittered)."""
+def _synthetic(rng: np.random.Generator, name: str, n_frames: int, lines: np.ndarray, night: int = 0) -> LogResult:
+    """A log's evidence: the ego at random places, detections of the map lines within 40 m (jittered).
+
+    ``night``: the log's frames are that many days after the first night.
+    """
     frames = []
     for k in range(n_frames):
         pose = SE2(float(rng.uniform(-150, 150)), float(rng.uniform(-150, 150)), float(rng.uniform(-3.1, 3.1)))
         near = lines[np.hypot(*(lines.mean(axis=1) - [pose.x_m, pose.y_m]).T) < 40.0] if len(lines) else lines
         dets = tuple(Segment(seg[0] + rng.normal(0, 0.05, 2), seg[1] + rng.normal(0, 0.05, 2), frame="map",
                              score=0.9) for seg in near if rng.random() < 0.9)
-        frames.append(FrameDetections(name, 1_000_000_000 * (k + 1), pose, dets))
+        frames.append(FrameDetections(name, 1_000_000_000 * (k + 1) + night * 86_400 * 10**9, pose, dets))
     trace = np.zeros((0, 3))
     return LogResult(name, f"{hash(name) & 0xFFFFFFFF:064x}", frames, log_duration_s=float(n_frames), ego_trace=trace)
 
 
-def decide_step(map_path: Path, n_logs: int, n_frames: int) -> None:
+def decide_step(map_path: Path, n_logs: int, n_frames: int, nights: int = 1) -> None:
+    """accumulate + decide over the logs; with ``nights`` > 1 the logs are spread over that many nights and the
+    decision is the window's (validate's default --window), night by night."""
     hd = load_map(map_path)
     lines = np.array([sl.xy_m[[0, -1]] for sl in hd.stop_line_list()])
     rng = np.random.default_rng(1)
     t0 = time.perf_counter()
-    results = [_synthetic(rng, f"log{k:05d}.mcap", n_frames, lines) for k in range(n_logs)]
+    results = [_synthetic(rng, f"log{k:05d}.mcap", n_frames, lines, k * nights // n_logs) for k in range(n_logs)]
     t_make = time.perf_counter() - t0
     evidence_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
-    findings = run_decisions(hd, GridSpec(), results, Config.default(), DetectionRates())
+    if nights > 1:
+        tonight = [r for k, r in enumerate(results) if k * nights // n_logs == nights - 1]
+        earlier = [r for k, r in enumerate(results) if k * nights // n_logs < nights - 1]
+        findings = window_decisions(hd, GridSpec(), tonight, earlier, Config.default(), DetectionRates())[0]
+    else:
+        findings = run_decisions(hd, GridSpec(), results, Config.default(), DetectionRates())
     wall = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"decision step: {n_logs} logs x {n_frames} frames ({len(lines)} map lines): {wall:.1f} s, "
+    print(f"decision step: {n_logs} logs x {n_frames} frames over {nights} night(s) ({len(lines)} map lines): "
+          f"{wall:.1f} s, "
           f"{len(findings)} findings; peak RSS {peak_mb:.0f} MB ({evidence_mb:.0f} MB with the evidence built, "
           f"in {t_make:.1f} s)")
 
@@ -151,6 +162,7 @@ def main() -> None:
     ap.add_argument("--decide-logs", type=int, default=10_000)
     ap.add_argument("--frames-per-log", type=int, default=60)
     ap.add_argument("--work", type=Path, default=Path("build/bench_fleet"))
+    ap.add_argument("--decide-nights", type=int, default=1, help="spread the logs over this many nights (window)")
     ap.add_argument("--skip-speedup", action="store_true")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
@@ -158,7 +170,7 @@ def main() -> None:
     if not args.skip_speedup:
         speedup(args.work, map_path, logs)
     overhead(args.work)
-    decide_step(map_path, args.decide_logs, args.frames_per_log)
+    decide_step(map_path, args.decide_logs, args.frames_per_log, args.decide_nights)
 
 
 if __name__ == "__main__":

@@ -160,7 +160,7 @@ def nights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
     rc: dict[str, int] = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run_mod, "process_logs", lambda todo, *a, **k: {lg: results[lg.name] for lg in todo})
+        mp.setattr(run_mod, "process_serial", lambda todo, *a, **k: {lg: results[lg.name] for lg in todo})
         rc["night1"] = run(1, stale, reports / days[0])
         ids = _ids(reports / days[0])
         rc["review"] = main(["review", str(reports / days[0]), "--accept", ids["moved"], "--reject", ids["missing"],
