@@ -140,10 +140,13 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
         with client:
             yield client
         return
-    cluster = LocalCluster(  # type: ignore[no-untyped-call]
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-        silence_logs=50,
-    )
+    import dask
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
+        cluster = LocalCluster(  # type: ignore[no-untyped-call]
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+            silence_logs=50,
+        )
     try:
         with Client(cluster) as client:  # type: ignore[no-untyped-call]
             client.register_plugin(ParentWatch(os.getpid()))
@@ -155,6 +158,20 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
                 raise
     finally:
         cluster.close(timeout=10)
+
+
+def worker_environ() -> dict[str, Any]:
+    """The environment the nannies give their worker processes: Dask's, without ``MALLOC_TRIM_THRESHOLD_``.
+
+    Dask sets it to 64 KiB, which makes glibc return memory after every large free; the per-log work allocates
+    and frees big arrays per sweep and ran 2.2x slower so (measured: 8.5 s against 3.8 s per 30 s log in a
+    one-core worker, docs/performance.md).
+    """
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
 
 
 def _kill_local(cluster: Any, pids: Any) -> None:

@@ -181,3 +181,13 @@ def test_workers_n_runs_a_local_cluster_with_the_findings_of_one_process(
     summary = json.loads((two.out_dir / "summary.json").read_text(encoding="utf-8"))
     assert [s["log"] for s in summary["skipped_logs"]] == ["bad.mcap"]
     assert not list((tmp_path / "two" / "store").glob(".*.staging"))
+
+
+def test_local_workers_run_without_dasks_malloc_trim_threshold() -> None:
+    import dask
+
+    from mapcheck.validate.cluster import worker_environ
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": {"MALLOC_TRIM_THRESHOLD_": 65536,
+                                                                   "OMP_NUM_THREADS": 1}}):
+        assert worker_environ() == {"OMP_NUM_THREADS": 1}
