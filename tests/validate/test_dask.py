@@ -14,10 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from mapcheck.sim.drive import DriveConfig, simulate_drive
-from mapcheck.sim.synth import simulate_world
 from mapcheck.validate.inputs import LogInput
 from mapcheck.validate.run import validate
+from tests.validate.helpers import small_town
 
 pytestmark = pytest.mark.slow
 
@@ -78,14 +77,7 @@ class Cluster:
 
 @pytest.fixture(scope="module")
 def town(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Path]]:
-    d = tmp_path_factory.mktemp("dask_town")
-    simulate_world(d / "world", 11, "grid", 250.0, (49.0, 8.4))
-    logs = []
-    for k in range(3):
-        p = d / f"drive{k}.mcap"
-        simulate_drive(d / "world", p, DriveConfig(duration_s=10.0, seed=20 + k))
-        logs.append(p)
-    return d / "world" / "map.osm", logs
+    return small_town(tmp_path_factory.mktemp("dask_town"), (20, 21, 22))
 
 
 @pytest.fixture(scope="module")

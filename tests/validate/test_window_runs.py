@@ -8,12 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from mapcheck.sim.drive import DriveConfig, simulate_drive
-from mapcheck.sim.synth import simulate_world
 from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.inputs import LogInput
 from mapcheck.validate.run import validate
 from mapcheck.validate.store import EvidenceStore, store_key
+from tests.validate.helpers import small_town
 
 pytestmark = pytest.mark.slow
 DAY_NS = 86_400 * 10**9
@@ -21,14 +20,7 @@ DAY_NS = 86_400 * 10**9
 
 @pytest.fixture(scope="module")
 def town(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Path]]:
-    d = tmp_path_factory.mktemp("window_town")
-    simulate_world(d / "world", 11, "grid", 250.0, (49.0, 8.4))
-    logs = []
-    for k in range(2):
-        p = d / f"drive{k}.mcap"
-        simulate_drive(d / "world", p, DriveConfig(duration_s=10.0, seed=30 + k))
-        logs.append(p)
-    return d / "world" / "map.osm", logs
+    return small_town(tmp_path_factory.mktemp("window_town"), (30, 31))
 
 
 def _summary(out: Path) -> dict:  # type: ignore[type-arg]
