@@ -17,10 +17,12 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mapcheck.errors import InputError, InputNotFoundError, LogError, MapcheckError, RunError
-from mapcheck.logs.issues import ReplayIssue
+
+if TYPE_CHECKING:  # logs/ pulls in rosbags, which `--help` must not import
+    from mapcheck.logs.issues import ReplayIssue
 
 LogPart = Path | str  # a str part is always a remote URL (it has "://"); local parts are Paths
 REMOTE_DIGEST = "mapcheck.remote-log/1"
