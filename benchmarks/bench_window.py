@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapcheck.changes.window import decide_over_nights, night_of_ns
+from mapcheck.changes.findings import night_of_ns
+from mapcheck.changes.window import decide_over_nights
 from mapcheck.config import Config
 from mapcheck.evaluation.changes import score_findings
 from mapcheck.hdmap import load_map

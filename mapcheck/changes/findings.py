@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import datetime as dt
+import math
 from dataclasses import dataclass, field
 
 from mapcheck.typing import FloatArray
 
 FINDINGS = ("confirmed", "moved", "missing", "new", "unobserved")
+
+
+def night_of_ns(stamp_ns: int) -> str:
+    """The night (UTC date, YYYY-MM-DD) of a log time."""
+    return dt.datetime.fromtimestamp(stamp_ns / 1e9, dt.UTC).strftime("%Y-%m-%d")
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,15 @@ class Finding:
     decisive_frames: tuple[tuple[str, int], ...] = field(default_factory=tuple)
     note: str = ""
     first_appeared: str | None = None  # a change's first night (YYYY-MM-DD) in a window of nights (changes/window.py)
+
+    @property
+    def centre_xy_m(self) -> tuple[float, float]:
+        """Mean of the observed geometry (else the map's); NaN when there is neither."""
+        xy = self.observed_xy_m if self.observed_xy_m is not None else self.map_xy_m
+        if xy is None:
+            return (math.nan, math.nan)
+        c = xy.mean(axis=0)
+        return (float(c[0]), float(c[1]))
 
     @property
     def match_rate(self) -> float:

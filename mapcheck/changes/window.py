@@ -14,7 +14,6 @@ decides exactly as ``decide`` does.
 
 from __future__ import annotations
 
-import datetime as dt
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -24,7 +23,7 @@ import numpy as np
 from mapcheck.changes.batch import PoseIndex, line_in_view
 from mapcheck.changes.decide import decide
 from mapcheck.changes.evidence import DetectionRates, EvidenceAccumulator
-from mapcheck.changes.findings import DecisionParams, Finding
+from mapcheck.changes.findings import DecisionParams, Finding, night_of_ns
 from mapcheck.changes.new_lines import place_new
 from mapcheck.changes.posterior import posterior
 from mapcheck.detect.bins import BIN_EDGES_M, bin_index
@@ -32,11 +31,6 @@ from mapcheck.detect.bins import BIN_EDGES_M, bin_index
 CHANGES = ("moved", "missing")
 _MERGED = ("observations", "crossings", "vehicle_crossings")  # per-line lists
 _LISTS = ("candidates", "poses")
-
-
-def night_of_ns(stamp_ns: int) -> str:
-    """The UTC date (YYYY-MM-DD) of a log time."""
-    return dt.datetime.fromtimestamp(stamp_ns / 1e9, dt.UTC).strftime("%Y-%m-%d")
 
 
 def merged(accs: Sequence[EvidenceAccumulator]) -> EvidenceAccumulator:
@@ -54,8 +48,8 @@ def merged(accs: Sequence[EvidenceAccumulator]) -> EvidenceAccumulator:
     return out
 
 
-def _run_start(statuses: Sequence[str]) -> tuple[int, str | None]:
-    """(first night of the newest consistent run, its decisive status or None) from per-night statuses."""
+def _run_start(statuses: Sequence[str]) -> int:
+    """The first night of the newest run of per-night statuses that agree with the newest decisive one."""
     newest = None
     for n in range(len(statuses) - 1, -1, -1):
         s = statuses[n]
@@ -64,8 +58,8 @@ def _run_start(statuses: Sequence[str]) -> tuple[int, str | None]:
         if newest is None:
             newest = s
         elif s != newest:
-            return n + 1, newest
-    return 0, newest
+            return n + 1
+    return 0
 
 
 def decide_over_nights(
@@ -79,18 +73,18 @@ def decide_over_nights(
         return [_appeared(f, nights[0][0]) for f in decide(nights[0][1], rates, p)]
     names = [n for n, _ in nights]
     singles = [{f.stop_line_id: f for f in decide(a, rates, p) if f.stop_line_id is not None} for _, a in nights]
-    suffixes = [merged([a for _, a in nights[k:]]) for k in range(len(nights))]
+    whole = merged([a for _, a in nights])
     decided: dict[int, list[Finding]] = {}
 
-    def at(k: int) -> list[Finding]:
+    def at(k: int) -> list[Finding]:  # the decisions over nights k.. (merged only for the starts used)
         if k not in decided:
-            decided[k] = decide(suffixes[k], rates, p)
+            decided[k] = decide(whole if k == 0 else merged([a for _, a in nights[k:]]), rates, p)
         return decided[k]
 
     lines: list[Finding] = []
-    for sid in sorted(suffixes[0].observations):
+    for sid in sorted(whole.observations):
         statuses = [s[sid].finding for s in singles]
-        start, newest = _run_start(statuses)
+        start = _run_start(statuses)
         f = next(g for g in at(start) if g.stop_line_id == sid)
         if f.finding in CHANGES:
             shown = [n for n in range(start, len(names)) if statuses[n] == f.finding]
@@ -99,7 +93,7 @@ def decide_over_nights(
     starts = sorted({0, *(len(nights) - 2**j for j in range(len(nights).bit_length()) if 2**j < len(nights)),
                      *(k for k in decided)})
     new = _new_lines(nights, at, starts, lines, rates, p)
-    return lines + place_new(suffixes[0], new)
+    return lines + place_new(whole, new)
 
 
 def _first_night(f: Finding, default: str) -> str:
@@ -110,26 +104,19 @@ def _appeared(f: Finding, night: str) -> Finding:
     return replace(f, first_appeared=night) if f.finding in (*CHANGES, "new") else f
 
 
-def _centre(f: Finding) -> tuple[float, float]:
-    xy = f.observed_xy_m if f.observed_xy_m is not None else f.map_xy_m
-    assert xy is not None
-    c = np.asarray(xy).mean(axis=0)
-    return float(c[0]), float(c[1])
-
-
 def _new_lines(nights: Sequence[tuple[str, EvidenceAccumulator]], at: Callable[[int], list[Finding]],
                starts: Sequence[int], lines: Sequence[Finding], rates: DetectionRates, p: DecisionParams
                ) -> list[Finding]:
     """Each new line from the latest suffix start at or before its first detection, unless later nights saw it gone."""
     names = [n for n, _ in nights]
-    taken = [_centre(f) for f in lines if f.finding == "moved" and f.observed_xy_m is not None]
+    taken = [f.centre_xy_m for f in lines if f.finding == "moved" and f.observed_xy_m is not None]
     out: list[Finding] = []
     for i, k in enumerate(starts):
         upto = names[starts[i + 1]] if i + 1 < len(starts) else "9999-99-99"
         for f in at(k):
             if f.finding != "new" or f.first_seen_ns is None or not night_of_ns(f.first_seen_ns) < upto:
                 continue  # a line first detected later is taken from a later (tighter) suffix
-            c = _centre(f)
+            c = f.centre_xy_m
             if any(math.dist(c, t) <= p.cluster_radius_m for t in taken):
                 continue  # the new place of a moved line, or found again from a longer suffix
             assert f.last_seen_ns is not None

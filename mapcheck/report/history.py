@@ -11,14 +11,13 @@ reported before. The record of every change ever reported is carried from report
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mapcheck.changes.findings import Finding
+from mapcheck.changes.findings import Finding, night_of_ns
 
 CHANGES = ("moved", "missing", "new")
 NEW_MATCH_M = 3.0
@@ -27,34 +26,33 @@ NEW_MATCH_M = 3.0
 def night_of(stamps_ns: Iterable[int]) -> str:
     """The UTC date (YYYY-MM-DD) of the latest stamp; "" when there is none."""
     latest = max(stamps_ns, default=None)
-    if latest is None:
-        return ""
-    return dt.datetime.fromtimestamp(latest / 1e9, dt.UTC).strftime("%Y-%m-%d")
+    return "" if latest is None else night_of_ns(latest)
 
 
 def previous_report(out_dir: Path) -> dict[str, Any] | None:
     """The summary.json of the report before ``out_dir`` in its folder (by name), or None."""
-    parent = out_dir.parent
-    if not parent.is_dir():
-        return None
-    names = sorted(p.name for p in parent.iterdir() if p.is_dir() and p.name != out_dir.name
-                   and not p.name.startswith(".") and (p / "summary.json").is_file())
-    before = [n for n in names if n < out_dir.name] or []
+    before = earlier_reports(out_dir)
     if not before:
         return None
     try:
-        doc = json.loads((parent / before[-1] / "summary.json").read_text(encoding="utf-8"))
+        doc = json.loads((before[-1] / "summary.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    return {**doc, "_name": before[-1]} if isinstance(doc, dict) else None
+    return {**doc, "_name": before[-1].name} if isinstance(doc, dict) else None
+
+
+def earlier_reports(out_dir: Path) -> list[Path]:
+    """The report folders before ``out_dir`` in its folder (by name, oldest first) that hold a summary.json."""
+    parent = out_dir.parent
+    if not parent.is_dir():
+        return []
+    return sorted(p for p in parent.iterdir() if p.is_dir() and p.name < out_dir.name
+                  and not p.name.startswith(".") and (p / "summary.json").is_file())
 
 
 def _centre(f: Finding) -> tuple[float, float]:
-    xy = f.observed_xy_m if f.observed_xy_m is not None else f.map_xy_m
-    if xy is None:
-        return (math.nan, math.nan)
-    c = xy.mean(axis=0)
-    return (round(float(c[0]), 2), round(float(c[1]), 2))
+    cx, cy = f.centre_xy_m
+    return (round(cx, 2), round(cy, 2))
 
 
 def _key(f: Finding, old_new: Sequence[dict[str, Any]]) -> str:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from mapcheck.errors import InputError
 from mapcheck.hdmap import HDMap
-from mapcheck.report.history import night_of
+from mapcheck.report.history import earlier_reports, night_of
 from mapcheck.validate.evidence import StoreSink
 from mapcheck.validate.overlap import Bounds, map_bounds, track_overlap
 from mapcheck.validate.process import LogResult
@@ -59,11 +59,8 @@ class WindowEvidence:
 
 def _earlier_logs(out_dir: Path) -> list[str]:
     """The log digests of the reports before ``out_dir`` in its folder (by name), oldest report first."""
-    parent = out_dir.parent
-    if not parent.is_dir():
-        return []
     shas: list[str] = []
-    for d in sorted(p for p in parent.iterdir() if p.is_dir() and not p.name.startswith(".") and p.name < out_dir.name):
+    for d in earlier_reports(out_dir):
         try:
             doc = json.loads((d / "summary.json").read_text(encoding="utf-8"))
             logs = doc["inputs"]["logs"]

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from mapcheck.changes import EvidenceAccumulator, FrameDetections, decide
-from mapcheck.changes.window import decide_over_nights, merged, night_of_ns
+from mapcheck.changes.findings import night_of_ns
+from mapcheck.changes.window import decide_over_nights, merged
 from mapcheck.grid.spec import GridSpec
 from mapcheck.hdmap import HDMap, load_map
 
