@@ -58,19 +58,14 @@ def _one_core(cfg: Config) -> Config:
 
 def speedup(work: Path, map_path: Path, logs: list[Path]) -> None:
     """Dask workers of one core each, 1 -> 2 (a cluster started beforehand), and the in-process run beside."""
-    import dask
-    from distributed import LocalCluster
-
-    from mapcheck.validate.cluster import worker_environ
+    from mapcheck.validate.cluster import local_cluster
 
     inputs = [LogInput((p,)) for p in logs]
     walls = {}
     for workers in (1, 2):
         store = work / f"store_w{workers}"
         shutil.rmtree(store, ignore_errors=True)
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}), \
-                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",  # type: ignore[no-untyped-call]
-                             dashboard_address=None, silence_logs=50) as cluster:
+        with local_cluster(workers) as cluster:
             t0 = time.perf_counter()
             validate(inputs, map_path, work / f"report_w{workers}", store=store, config=_one_core(Config.default()),
                      scheduler=cluster.scheduler_address)
@@ -96,10 +91,11 @@ def speedup(work: Path, map_path: Path, logs: list[Path]) -> None:
 
 
 def overhead(work: Path) -> None:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",  # type: ignore[no-untyped-call]
-                      dashboard_address=None, silence_logs=50) as cluster, Client(cluster) as client:  # type: ignore[no-untyped-call]
+    from mapcheck.validate.cluster import local_cluster
+
+    with local_cluster(2) as cluster, Client(cluster) as client:  # type: ignore[no-untyped-call]
         client.submit(int, 0).result()
         n = 50
         t0 = time.perf_counter()

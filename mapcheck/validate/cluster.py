@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import os
 import shutil
 import signal
@@ -129,7 +130,7 @@ def _reason(exc: BaseException) -> str:
 @contextlib.contextmanager
 def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
     """A client of ``scheduler``, or of a local cluster of ``workers`` processes stopped at once on an interrupt."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -140,13 +141,7 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
         with client:
             yield client
         return
-    import dask
-
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
-        cluster = LocalCluster(  # type: ignore[no-untyped-call]
-            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-            silence_logs=50,
-        )
+    cluster = local_cluster(workers)
     try:
         with Client(cluster) as client:  # type: ignore[no-untyped-call]
             client.register_plugin(ParentWatch(os.getpid()))
@@ -154,10 +149,25 @@ def _client(scheduler: str | None, workers: int) -> Iterator[Any]:
             try:
                 yield client
             except BaseException:
+                # The run ends here: the torn-down cluster's comms may still log "closed" tracebacks after
+                # cluster.close (which ends silence_logs); the error line stays the only output.
+                logging.getLogger("distributed").setLevel(logging.CRITICAL + 1)
                 _kill_local(cluster, pids.values())
                 raise
     finally:
         cluster.close(timeout=10)
+
+
+def local_cluster(workers: int) -> Any:  # noqa: ANN401 - distributed.LocalCluster (untyped)
+    """A LocalCluster of ``workers`` one-thread processes on 127.0.0.1, started with ``worker_environ()``."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
+        return LocalCluster(  # type: ignore[no-untyped-call]
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+            silence_logs=50,
+        )
 
 
 def worker_environ() -> dict[str, Any]:
