@@ -174,8 +174,8 @@ def worker_environ() -> dict[str, Any]:
     """The environment the nannies give their worker processes: Dask's, without ``MALLOC_TRIM_THRESHOLD_``.
 
     Dask sets it to 64 KiB, which makes glibc return memory after every large free; the per-log work allocates
-    and frees big arrays per sweep and ran 2.2x slower so (measured: 8.5 s against 3.8 s per 30 s log in a
-    one-core worker, docs/performance.md).
+    and frees big arrays per sweep and ran 1.9x slower so (one 30 s log on one core: 8.2 s against 4.4 s,
+    docs/performance.md).
     """
     import dask
 
